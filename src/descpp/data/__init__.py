@@ -1,0 +1,1 @@
+"""Data: image folders, augmentation, the synthetic HPatches generator, HPatches and MegaDepth."""

@@ -1,0 +1,3 @@
+"""``descpp demo``: placeholder until the evaluation lands (replaced below)."""
+def register(sub):
+    pass

@@ -1,0 +1,1 @@
+"""Evaluation: HPatches MMA (D2-Net protocol), reports and plots."""

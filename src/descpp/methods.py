@@ -1,0 +1,75 @@
+"""Method names of the evaluations: ``orb``, ``sift-opencv``, ``orb+descpp``, ``orb+descpp:W.safetensors``."""
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from pathlib import Path
+
+from .features import get_extractor
+from .preset_map import EXTRACTOR_PRESET
+
+
+@dataclass
+class Method:
+    """An extractor, optionally followed by a Desc++ enhancer."""
+
+    name: str
+    extractor_name: str
+    weights: str | None = None      # None: raw; "default" or a path
+    enhancer: object | None = None  # an already built Enhancer (e.g. the model being trained)
+    n_features: int | None = None
+
+    @property
+    def enhanced(self) -> bool:
+        return self.weights is not None or self.enhancer is not None
+
+    @property
+    def preset(self) -> str:
+        return EXTRACTOR_PRESET[self.extractor_name]
+
+    def cache_key(self) -> str | None:
+        """Folder name for cached features; None when the features must not be cached."""
+        if self.enhancer is not None:
+            return None
+        key = f"{self.extractor_name}-n{self.n_features}"
+        if self.weights is None:
+            return key
+        path = self.weights
+        if path == "default":
+            from .weights import default_weights_path
+
+            path = default_weights_path(self.preset)
+            if path is None:
+                return None
+        digest = hashlib.sha1(Path(path).read_bytes()).hexdigest()[:12]
+        return f"{key}+descpp-{digest}"
+
+    def build(self, device=None):
+        """``(extractor, enhancer or None)``."""
+        opts = {} if self.n_features is None else (
+            {"n_features": self.n_features} if self.preset == "orb" else {"max_features": self.n_features})
+        extractor = get_extractor(self.extractor_name, **opts)
+        enhancer = self.enhancer
+        if enhancer is None and self.weights is not None:
+            from .api import Enhancer
+
+            enhancer = Enhancer(self.preset, weights=self.weights, device=device)
+        return extractor, enhancer
+
+
+def parse_method(spec: str, n_features: int | None = None) -> Method:
+    """Parse ``<extractor>[+descpp[:<weights>]]``."""
+    base, plus, rest = spec.partition("+")
+    if base not in EXTRACTOR_PRESET:
+        raise ValueError(f"unknown extractor {base!r} in method {spec!r}; "
+                         f"choose from {sorted(EXTRACTOR_PRESET)}")
+    if not plus:
+        return Method(spec, base, None, n_features=n_features)
+    head, colon, weights = rest.partition(":")
+    if head != "descpp":
+        raise ValueError(f"method {spec!r}: expected '<extractor>+descpp[:<weights>]'")
+    if colon and not weights:
+        raise ValueError(f"method {spec!r}: empty weights path after ':'")
+    if colon and not Path(weights).is_file():
+        raise FileNotFoundError(f"method {spec!r}: weights file not found: {weights}")
+    return Method(spec, base, weights if colon else "default", n_features=n_features)

@@ -1,0 +1,4 @@
+"""The Desc++ network: local fusion, context aggregation, projection."""
+from .descpp import DescPP
+
+__all__ = ["DescPP"]

@@ -1,0 +1,112 @@
+"""Context aggregation: the Mamba-AFTs layer and the ablation's comparison blocks.
+
+Every block maps (B, N, D) -> (B, N, D) and is wrapped by :class:`ContextLayer`
+(residual + LayerNorm, then the FFN block), as in the released checkpoints.
+"""
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .encoders import mlp
+from .mamba import Mamba
+
+EPS = 1e-6
+
+
+class AFTSimple(nn.Module):
+    """Attention-free transformer (AFT-Simple) with its own residual + LayerNorm."""
+
+    def __init__(self, dim: int):
+        super().__init__()
+        self.query = nn.Linear(dim, dim)
+        self.key = nn.Linear(dim, dim)
+        self.value = nn.Linear(dim, dim)
+        self.proj = nn.Linear(dim, dim)
+        self.layer_norm = nn.LayerNorm(dim, eps=EPS)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        weights = torch.softmax(self.key(x), dim=1)                # over the N keypoints
+        context = (weights * self.value(x)).sum(dim=1, keepdim=True)
+        y = self.proj(torch.sigmoid(self.query(x)) * context)
+        return self.layer_norm(y + x)
+
+
+class MambaAFTMixer(Mamba):
+    """Mamba and AFT branches in parallel, fused by a per-keypoint softmax gate.
+
+    It *is* the Mamba branch plus ``aft`` and ``fuse_score``, because the released checkpoints
+    keep the Mamba parameters directly under ``mamba_aft_mixer.``.
+    """
+
+    def __init__(self, dim: int, d_state: int, d_conv: int, expand: int, scan_backend: str):
+        super().__init__(dim, d_state, d_conv, expand, scan_backend)
+        self.aft = AFTSimple(dim)
+        self.fuse_score = nn.Linear(2 * dim, 2)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        aft_out = self.aft(x)
+        mamba_out = super().forward(x)
+        gate = torch.softmax(self.fuse_score(torch.cat([aft_out, mamba_out], dim=-1)), dim=-1)
+        return gate[..., :1] * aft_out + gate[..., 1:] * mamba_out
+
+
+class MultiHeadSelfAttention(nn.Module):
+    """Vanilla multi-head self-attention (the ablation's Transformer), O(N^2)."""
+
+    def __init__(self, dim: int, num_heads: int):
+        super().__init__()
+        self.attn = nn.MultiheadAttention(dim, num_heads, batch_first=True)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.attn(x, x, x, need_weights=False)[0]
+
+
+class FeedForward(nn.Module):
+    """``LayerNorm(y + MLP([D, 2D, D])(y))``."""
+
+    def __init__(self, dim: int):
+        super().__init__()
+        self.mlp = mlp([dim, 2 * dim, dim])
+        self.layer_norm = nn.LayerNorm(dim, eps=EPS)
+
+    def forward(self, y: torch.Tensor) -> torch.Tensor:
+        return self.layer_norm(y + self.mlp(y))
+
+
+class ContextLayer(nn.Module):
+    """One context layer: mixer, dropout, ``norm1(out + x)``, FFN."""
+
+    def __init__(self, block: str, dim: int, d_state: int, d_conv: int, expand: int,
+                 num_heads: int, dropout: float, scan_backend: str):
+        super().__init__()
+        if block == "mamba-afts":
+            self.mamba_aft_mixer = MambaAFTMixer(dim, d_state, d_conv, expand, scan_backend)
+        elif block == "aft":
+            self.aft = AFTSimple(dim)
+        elif block == "transformer":
+            self.attention = MultiHeadSelfAttention(dim, num_heads)
+        elif block == "mamba":
+            self.mamba = Mamba(dim, d_state, d_conv, expand, scan_backend)
+        else:
+            raise ValueError(f"unknown context block {block!r}")
+        self.mixer_name = next(iter(self._modules))
+        self.dropout = nn.Dropout(dropout)
+        self.norm1 = nn.LayerNorm(dim, eps=EPS)
+        self.ffn = FeedForward(dim)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        mixer = getattr(self, self.mixer_name)
+        return self.ffn(self.norm1(self.dropout(mixer(x)) + x))
+
+
+class ContextStack(nn.Module):
+    def __init__(self, layers: list[ContextLayer]):
+        super().__init__()
+        self.layers = nn.ModuleList(layers)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        for layer in self.layers:
+            x = layer(x)
+        return x

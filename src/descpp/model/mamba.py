@@ -1,0 +1,50 @@
+"""The Mamba-1 branch (no biases on the in/out projections), CPU-friendly."""
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from ..ops.scan import selective_scan
+
+
+class Mamba(nn.Module):
+    """Selective state-space mixer over the keypoint sequence: (B, N, D) -> (B, N, D)."""
+
+    def __init__(self, dim: int, d_state: int = 16, d_conv: int = 3, expand: int = 2,
+                 scan_backend: str = "auto"):
+        super().__init__()
+        inner = expand * dim
+        self.dt_rank = -(-dim // 16)
+        self.d_state = d_state
+        self.scan_backend = scan_backend
+        self.in_proj = nn.Linear(dim, 2 * inner, bias=False)
+        self.conv1d = nn.Conv1d(inner, inner, d_conv, groups=inner, padding=d_conv - 1)
+        self.x_proj = nn.Linear(inner, self.dt_rank + 2 * d_state, bias=False)
+        self.dt_proj = nn.Linear(self.dt_rank, inner)
+        self.out_proj = nn.Linear(inner, dim, bias=False)
+        self.A_log = nn.Parameter(torch.log(torch.arange(1, d_state + 1).float()).repeat(inner, 1))
+        self.D = nn.Parameter(torch.ones(inner))
+        self._init_dt()
+
+    @torch.no_grad()
+    def _init_dt(self, dt_min: float = 1e-3, dt_max: float = 0.1):
+        # Mamba's initialisation: dt log-uniform in [dt_min, dt_max], stored as softplus^-1.
+        nn.init.uniform_(self.dt_proj.weight, -self.dt_rank ** -0.5, self.dt_rank ** -0.5)
+        dt = torch.exp(torch.rand(self.dt_proj.bias.shape) * (math.log(dt_max) - math.log(dt_min))
+                       + math.log(dt_min)).clamp(min=1e-4)
+        self.dt_proj.bias.copy_(dt + torch.log(-torch.expm1(-dt)))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        n = x.shape[1]
+        xz = self.in_proj(x)
+        u, z = xz.chunk(2, dim=-1)
+        u = self.conv1d(u.transpose(1, 2))[..., :n].transpose(1, 2)
+        u = F.silu(u)
+        dt, B, C = torch.split(self.x_proj(u), [self.dt_rank, self.d_state, self.d_state], dim=-1)
+        delta = F.softplus(self.dt_proj(dt).float())
+        A = -torch.exp(self.A_log.float())
+        y = selective_scan(u, delta, A, B, C, self.D, backend=self.scan_backend)
+        return self.out_proj(y.to(x.dtype) * F.silu(z))

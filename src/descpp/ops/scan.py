@@ -1,0 +1,173 @@
+"""The selective scan of Mamba-1 behind one function, with interchangeable backends.
+
+    h_t = exp(delta_t * A) * h_{t-1} + delta_t * B_t * u_t
+    y_t = <C_t, h_t> + D * u_t
+
+Shapes (all backends): ``u``, ``delta`` (Bt, L, E); ``A`` (E, S); ``B``, ``C`` (Bt, L, S);
+``D`` (E,); returns ``y`` (Bt, L, E). The scan always runs in float32 (bf16 loses ~1e-2).
+
+Backends:
+- ``reference``: a readable sequential loop, for tests.
+- ``numba``: compiled CPU kernel with a hand-written backward; the CPU default.
+- ``torch``: pure-PyTorch chunked scan, any device, exportable to ONNX (no loop over L).
+- ``mamba_ssm``: the authors' CUDA kernel, when the package imports and tensors are on CUDA.
+"""
+from __future__ import annotations
+
+import importlib.util
+from functools import lru_cache
+
+import torch
+
+BACKENDS = ("reference", "numba", "torch", "mamba_ssm")
+CHUNK = 16  # time steps scanned sequentially inside each chunk by the torch backend
+
+
+@lru_cache(maxsize=None)
+def _has(module: str) -> bool:
+    try:
+        return importlib.util.find_spec(module) is not None
+    except (ImportError, ValueError):
+        return False
+
+
+@lru_cache(maxsize=None)
+def _mamba_ssm_fn():
+    try:
+        from mamba_ssm.ops.selective_scan_interface import selective_scan_fn
+    except Exception:  # any import failure (missing CUDA libs, ABI) means "not available"
+        return None
+    return selective_scan_fn
+
+
+def available_backends() -> list[str]:
+    """Backends usable in this environment (``mamba_ssm`` also needs CUDA tensors)."""
+    out = ["reference", "torch"]
+    if _has("numba"):
+        out.insert(1, "numba")
+    if torch.cuda.is_available() and _mamba_ssm_fn() is not None:
+        out.append("mamba_ssm")
+    return out
+
+
+def resolve_backend(backend: str, device: torch.device) -> str:
+    """Map ``auto`` to the fastest backend for ``device``; validate explicit names."""
+    if backend == "auto":
+        if device.type == "cuda":
+            return "mamba_ssm" if _mamba_ssm_fn() is not None else "torch"
+        if device.type == "cpu" and _has("numba") and not torch.jit.is_tracing() \
+                and not torch.onnx.is_in_onnx_export():
+            return "numba"
+        return "torch"
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown scan backend {backend!r}; choose from {('auto',) + BACKENDS}")
+    if backend == "numba" and (device.type != "cpu" or not _has("numba")):
+        raise ValueError("the numba scan backend needs CPU tensors and the numba package")
+    if backend == "mamba_ssm" and (device.type != "cuda" or _mamba_ssm_fn() is None):
+        raise ValueError("the mamba_ssm scan backend needs CUDA tensors and the mamba_ssm package")
+    return backend
+
+
+def selective_scan(u, delta, A, B, C, D, backend: str = "auto") -> torch.Tensor:
+    """Run the selective scan; see the module docstring for shapes."""
+    name = resolve_backend(backend, u.device)
+    dtype = u.dtype
+    u, delta, A, B, C, D = (x.float() for x in (u, delta, A, B, C, D))
+    if name == "reference":
+        y = scan_reference(u, delta, A, B, C, D)
+    elif name == "numba":
+        y = _NumbaScan.apply(u, delta, A, B, C, D)
+    elif name == "mamba_ssm":
+        fn = _mamba_ssm_fn()
+        y = fn(u.transpose(1, 2).contiguous(), delta.transpose(1, 2).contiguous(), A,
+               B.transpose(1, 2).contiguous(), C.transpose(1, 2).contiguous(), D).transpose(1, 2)
+    else:
+        y = scan_chunked(u, delta, A, B, C, D)
+    return y.to(dtype)
+
+
+def scan_reference(u, delta, A, B, C, D):
+    """Sequential scan, one time step at a time: the definition, for tests."""
+    h = u.new_zeros(u.shape[0], u.shape[2], A.shape[1])
+    ys = []
+    for t in range(u.shape[1]):
+        dt = delta[:, t, :, None]
+        h = torch.exp(dt * A) * h + dt * B[:, t, None, :] * u[:, t, :, None]
+        ys.append((h * C[:, t, None, :]).sum(-1))
+    return torch.stack(ys, dim=1) + u * D
+
+
+def scan_chunked(u, delta, A, B, C, D, chunk: int = CHUNK):
+    """Chunked scan in plain PyTorch ops, differentiable by autograd and ONNX-exportable.
+
+    The sequence is padded with delta = 0 (decay 1, no input) to a multiple of ``chunk``. Inside
+    each chunk the recurrence runs from a zero state for all chunks at once (a fixed loop of
+    ``chunk`` steps); the chunk-end states are then combined by a Hillis-Steele prefix scan over
+    chunks. Only products of decays in (0, 1] appear, so nothing overflows (unlike log-space
+    cumulative sums).
+    """
+    bt, n, e = u.shape
+    s = A.shape[1]
+    pad = (-n) % chunk
+    if pad:
+        u = torch.nn.functional.pad(u, (0, 0, 0, pad))
+        delta = torch.nn.functional.pad(delta, (0, 0, 0, pad))
+        B = torch.nn.functional.pad(B, (0, 0, 0, pad))
+        C = torch.nn.functional.pad(C, (0, 0, 0, pad))
+    nc = (n + pad) // chunk
+    dt = delta.reshape(bt, nc, chunk, e, 1)
+    decay = torch.exp(dt * A)                                   # (bt, nc, T, E, S)
+    inp = dt * B.reshape(bt, nc, chunk, 1, s) * u.reshape(bt, nc, chunk, e, 1)
+    h = torch.zeros_like(inp[:, :, 0])
+    p = torch.ones_like(h)
+    hs, ps = [], []
+    for t in range(chunk):
+        h = decay[:, :, t] * h + inp[:, :, t]
+        p = decay[:, :, t] * p
+        hs.append(h)
+        ps.append(p)
+    h_local = torch.stack(hs, dim=2)                            # states from a zero start
+    p_local = torch.stack(ps, dim=2)                            # decay since the chunk start
+    carry = _prefix_states(p_local[:, :, -1], h_local[:, :, -1])  # state at each chunk end
+    start = torch.cat([torch.zeros_like(carry[:, :1]), carry[:, :-1]], dim=1)
+    states = h_local + p_local * start[:, :, None]
+    y = (states * C.reshape(bt, nc, chunk, 1, s)).sum(-1).reshape(bt, nc * chunk, e)
+    return y[:, :n] + u[:, :n] * D
+
+
+def _prefix_states(a, b):
+    """Inclusive scan of h_c = a_c * h_{c-1} + b_c over dim 1, in log2(#chunks) doubling steps."""
+    nc = a.shape[1]
+    k = 1
+    while k < nc:
+        a_prev = torch.nn.functional.pad(a, (0, 0, 0, 0, k, 0), value=1.0)[:, :nc]
+        b_prev = torch.nn.functional.pad(b, (0, 0, 0, 0, k, 0), value=0.0)[:, :nc]
+        b = a * b_prev + b
+        a = a * a_prev
+        k *= 2
+    return b
+
+
+class _NumbaScan(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, u, delta, A, B, C, D):
+        from . import scan_numba
+
+        u_n = u.detach().transpose(1, 2).contiguous().numpy()
+        dt_n = delta.detach().transpose(1, 2).contiguous().numpy()
+        args = (u_n, dt_n, A.detach().contiguous().numpy(), B.detach().contiguous().numpy(),
+                C.detach().contiguous().numpy(), D.detach().contiguous().numpy())
+        y = scan_numba.scan_forward(*args)
+        ctx.args = args
+        return torch.from_numpy(y).transpose(1, 2)
+
+    @staticmethod
+    def backward(ctx, gy):
+        from . import scan_numba
+
+        gy_n = gy.detach().float().transpose(1, 2).contiguous().numpy()
+        gu, gdt, gA, gB, gC, gD = scan_numba.scan_backward(*ctx.args, gy_n,
+                                                            scan_numba.num_threads())
+        ctx.args = None
+        t = torch.from_numpy
+        return t(gu).transpose(1, 2), t(gdt).transpose(1, 2), t(gA), t(gB), t(gC), t(gD)

@@ -1,0 +1,132 @@
+"""Compiled CPU selective scan (numba) with a hand-written backward.
+
+Layout: ``u``, ``dt`` are (Bt, E, L) contiguous float32 (one channel's sequence is contiguous),
+``A`` (E, S), ``B``, ``C`` (Bt, L, S), ``D`` (E,). One work item is one (batch, channel) pair; its
+16-wide state lives in registers and the loop over states vectorises (S = 16 fills an AVX-512 lane).
+The backward recomputes the states of one channel into a small (L, S) buffer instead of storing
+(Bt, E, L, S) states in the forward pass.
+"""
+from __future__ import annotations
+
+import numpy as np
+from llvmlite import ir
+from numba import njit, prange, types
+from numba.extending import intrinsic
+import numba
+
+_LOG2E = np.float32(1.4426950408889634)
+_LN2_HI = np.float32(0.693359375)
+_LN2_LO = np.float32(-2.12194440e-4)
+
+
+@intrinsic
+def _int_as_float(typingctx, i):
+    """Reinterpret int32 bits as float32 (an LLVM bitcast, so the loop stays vectorisable)."""
+    sig = types.float32(types.int32)
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], ir.FloatType())
+
+    return sig, codegen
+
+
+@njit(inline="always", fastmath=True)
+def _exp(x):
+    # Cephes-style expf: exp(x) = 2^n * p(r), |r| <= ln2/2. Written out so that LLVM vectorises
+    # it (numba's np.exp calls a scalar libm routine without Intel's SVML). Valid for x <= 0,
+    # which is all the scan needs (delta > 0, A < 0).
+    x = max(x, np.float32(-87.0))
+    n = np.floor(x * _LOG2E + np.float32(0.5))
+    r = x - n * _LN2_HI - n * _LN2_LO
+    p = np.float32(1.9875691500e-4)
+    p = p * r + np.float32(1.3981999507e-3)
+    p = p * r + np.float32(8.3334519073e-3)
+    p = p * r + np.float32(4.1665795894e-2)
+    p = p * r + np.float32(1.6666665459e-1)
+    p = p * r + np.float32(5.0000001201e-1)
+    p = p * r * r + r + np.float32(1.0)
+    # 2^n via the exponent bits: n in [-126, 0] here.
+    bits = np.int32(n + np.float32(127.0)) << 23
+    return p * _int_as_float(bits)
+
+
+
+
+@njit(parallel=True, fastmath=True, cache=True)
+def scan_forward(u, dt, A, B, C, D):
+    nb, ne, nl = u.shape
+    ns = A.shape[1]
+    y = np.empty_like(u)
+    for item in prange(nb * ne):
+        b = item // ne
+        e = item % ne
+        h = np.zeros(ns, dtype=np.float32)
+        a_row = A[e]
+        d_e = D[e]
+        for t in range(nl):
+            dte = dt[b, e, t]
+            ute = u[b, e, t]
+            acc = np.float32(0.0)
+            for s in range(ns):
+                h[s] = _exp(dte * a_row[s]) * h[s] + dte * B[b, t, s] * ute
+                acc += C[b, t, s] * h[s]
+            y[b, e, t] = acc + d_e * ute
+    return y
+
+
+@njit(parallel=True, fastmath=True, cache=True)
+def scan_backward(u, dt, A, B, C, D, gy, nwork):
+    nb, ne, nl = u.shape
+    ns = A.shape[1]
+    gu = np.empty_like(u)
+    gdt = np.empty_like(u)
+    gA = np.zeros((nb, ne, ns), dtype=np.float32)
+    gD = np.zeros((nb, ne), dtype=np.float32)
+    # B and C are shared by all channels: each worker accumulates its own partial sums.
+    nwork = max(1, min(nwork, ne))
+    gB_part = np.zeros((nwork, nb, nl, ns), dtype=np.float32)
+    gC_part = np.zeros((nwork, nb, nl, ns), dtype=np.float32)
+    per = (ne + nwork - 1) // nwork
+    for w in prange(nwork):
+        hs = np.empty((nl, ns), dtype=np.float32)
+        gh = np.empty(ns, dtype=np.float32)
+        for b in range(nb):
+            for e in range(w * per, min(ne, (w + 1) * per)):
+                a_row = A[e]
+                d_e = D[e]
+                for s in range(ns):
+                    gh[s] = 0.0
+                prev = np.zeros(ns, dtype=np.float32)
+                for t in range(nl):
+                    dte = dt[b, e, t]
+                    ute = u[b, e, t]
+                    for s in range(ns):
+                        prev[s] = _exp(dte * a_row[s]) * prev[s] + dte * B[b, t, s] * ute
+                        hs[t, s] = prev[s]
+                gd = np.float32(0.0)
+                for t in range(nl - 1, -1, -1):
+                    dte = dt[b, e, t]
+                    ute = u[b, e, t]
+                    g = gy[b, e, t]
+                    gd += g * ute
+                    gu_t = g * d_e
+                    gdt_t = np.float32(0.0)
+                    for s in range(ns):
+                        gC_part[w, b, t, s] += g * hs[t, s]
+                        gh[s] += g * C[b, t, s]
+                        da = _exp(dte * a_row[s])
+                        hprev = hs[t - 1, s] if t > 0 else np.float32(0.0)
+                        gdt_t += gh[s] * (a_row[s] * da * hprev + B[b, t, s] * ute)
+                        gA[b, e, s] += gh[s] * dte * da * hprev
+                        gB_part[w, b, t, s] += gh[s] * dte * ute
+                        gu_t += gh[s] * dte * B[b, t, s]
+                        gh[s] *= da
+                    gu[b, e, t] = gu_t
+                    gdt[b, e, t] = gdt_t
+                gD[b, e] = gd
+    return gu, gdt, gA.sum(axis=0), gB_part.sum(axis=0), gC_part.sum(axis=0), gD.sum(axis=0)
+
+
+def num_threads() -> int:
+    """Workers for the backward's partial sums: numba's thread count."""
+    return numba.get_num_threads()

@@ -1,0 +1,1 @@
+"""Training: labels and the FastAP booster loss, training pairs, the trainer."""

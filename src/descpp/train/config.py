@@ -1,0 +1,54 @@
+"""Training configuration: the authors' defaults, overridable from YAML and flags."""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+
+
+@dataclass
+class TrainConfig:
+    preset: str = "orb"
+    data: str = ""                  # "homography:DIR" or "megadepth:ROOT"
+    out: str = "runs/train"
+    val: str | None = None          # folder of held-out images for the per-epoch MMA
+    block: str = "mamba-afts"
+    lr: float = 1e-3
+    weight_decay: float = 0.01
+    warmup_steps: int = 500
+    min_lr_ratio: float = 0.01      # cosine decay to 1 % of lr
+    batch_size: int = 16            # pairs per optimiser step (over all processes)
+    epochs: int = 50
+    pairs_per_epoch: int = 800      # homography data; MegaDepth uses 300 pairs per scene
+    max_steps: int | None = None    # stop early (the schedule still spans all epochs)
+    seed: int = 42
+    crop: int = 512
+    max_keypoints: int = 2048
+    boost_weight: float = 1.0
+    bf16: bool = False
+    resample: bool = False          # new random views every epoch (re-extracts features)
+    motion_blur: bool = False
+    checkpoint_every: int = 25      # steps
+    val_sequences: int = 8
+    tensorboard: bool = False
+    threads: int | None = None
+
+    @classmethod
+    def from_yaml(cls, path: str | Path, **overrides) -> "TrainConfig":
+        import yaml
+
+        data = yaml.safe_load(Path(path).read_text()) or {}
+        if not isinstance(data, dict):
+            raise ValueError(f"{path}: expected a mapping of training options")
+        return cls.make(**{**data, **overrides})
+
+    @classmethod
+    def make(cls, **values) -> "TrainConfig":
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(values) - names
+        if unknown:
+            raise ValueError(f"unknown training option(s): {sorted(unknown)}")
+        return cls(**values)
+
+    def steps_per_epoch(self, n_pairs: int) -> int:
+        return -(-n_pairs // self.batch_size)

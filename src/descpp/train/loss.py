@@ -1,0 +1,100 @@
+"""Ground-truth labels and the FastAP booster loss (SPEC section 5)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+POS_PX = 3.0
+NEG_PX = 16.0
+BINS = 10
+EPS = 1e-8
+
+
+@dataclass
+class Labels:
+    """Anchor/candidate labels of one direction of a pair.
+
+    ``anchors`` (A,) rows of the anchor set that have at least one positive; ``pos`` / ``neg``
+    (A, M) boolean masks over the candidate set (neither = ignored).
+    """
+
+    anchors: torch.Tensor
+    pos: torch.Tensor
+    neg: torch.Tensor
+
+
+def make_labels(warped: torch.Tensor, valid: torch.Tensor, candidates: torch.Tensor,
+                pos_px: float = POS_PX, neg_px: float = NEG_PX) -> Labels:
+    """Labels from anchors warped into the other view.
+
+    Args:
+        warped: (N, 2) anchor keypoints mapped into the other view (pixels).
+        valid: (N,) whether the warp is defined (inside the other view, depth consistent).
+        candidates: (M, 2) keypoints of the other view.
+    Chebyshev distance <= ``pos_px`` is positive, >= ``neg_px`` negative; anchors without a
+    positive are dropped. Invalid anchors have no positives, so they are dropped too.
+    """
+    if len(warped) == 0 or len(candidates) == 0:
+        empty = torch.zeros(0, len(candidates), dtype=torch.bool, device=candidates.device)
+        return Labels(torch.zeros(0, dtype=torch.long, device=candidates.device), empty, empty)
+    dist = (warped[:, None, :] - candidates[None, :, :]).abs().amax(-1)
+    pos = (dist <= pos_px) & valid[:, None]
+    neg = (dist >= neg_px) | ~valid[:, None]
+    keep = pos.any(1).nonzero().squeeze(1)
+    return Labels(keep, pos[keep], neg[keep])
+
+
+def descriptor_distances(a: torch.Tensor, b: torch.Tensor, binary: bool) -> tuple[torch.Tensor, float]:
+    """(A, D) x (M, D) -> (A, M) distances and the metric's maximum.
+
+    Binary: Hamming on ±1 vectors, (D - a.b) / 2 in [0, D]. Float: squared L2 of unit vectors,
+    2 - 2 a.b in [0, 4].
+    """
+    dot = a @ b.t()
+    if binary:
+        d = a.shape[1]
+        return (d - dot) * 0.5, float(d)
+    return (2.0 - 2.0 * dot).clamp_min(0.0), 4.0
+
+
+def soft_histogram(dist: torch.Tensor, mask: torch.Tensor, max_dist: float, bins: int = BINS) -> torch.Tensor:
+    """Triangular-kernel histogram over ``bins + 1`` centres ``0, delta, ..., max_dist``: (A, bins+1).
+
+    Each distance lies between two centres and splits its unit mass linearly between them, which
+    is exactly the triangular kernel of width ``delta``, without an (A, M, bins) tensor.
+    """
+    delta = max_dist / bins
+    pos = (dist / delta).clamp(0.0, float(bins))
+    lo = pos.detach().floor().clamp_max(bins - 1)
+    frac = pos - lo
+    w = mask.to(dist.dtype)
+    lo = lo.long()
+    hist = dist.new_zeros(dist.shape[0], bins + 1)
+    hist = hist.scatter_add(1, lo, (1.0 - frac) * w)
+    return hist.scatter_add(1, lo + 1, frac * w)
+
+
+def fast_ap(dist: torch.Tensor, pos: torch.Tensor, neg: torch.Tensor, max_dist: float,
+            bins: int = BINS) -> torch.Tensor:
+    """FastAP (Cakir et al.) per anchor from soft histograms of positives and negatives: (A,)."""
+    h_pos = soft_histogram(dist, pos, max_dist, bins)
+    h_neg = soft_histogram(dist, neg, max_dist, bins)
+    cum_pos = h_pos.cumsum(-1)
+    cum_all = (h_pos + h_neg).cumsum(-1)
+    n_pos = pos.sum(1).to(dist.dtype)
+    return (h_pos * cum_pos / cum_all.clamp_min(EPS)).sum(-1) / n_pos.clamp_min(1.0)
+
+
+def pair_ap(desc_a: torch.Tensor, desc_b: torch.Tensor, labels: Labels, binary: bool) -> torch.Tensor:
+    """Per-anchor AP of anchors ``desc_a[labels.anchors]`` against all of ``desc_b``."""
+    dist, max_dist = descriptor_distances(desc_a[labels.anchors], desc_b, binary)
+    return fast_ap(dist, labels.pos, labels.neg, max_dist)
+
+
+def booster_terms(ap_enh: torch.Tensor, ap_orig: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-anchor ``1 - AP_enh`` and ``relu(AP_orig / AP_enh - 1)`` (the latter without gradient
+    through AP_orig)."""
+    ap_term = 1.0 - ap_enh
+    boost = torch.relu(ap_orig.detach() / ap_enh.clamp_min(EPS) - 1.0)
+    return ap_term, boost

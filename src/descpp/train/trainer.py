@@ -1,0 +1,250 @@
+"""The trainer: AdamW, warm-up + cosine, FastAP booster loss, checkpoints and exact resume,
+optional bf16 autocast and multi-process data parallelism (torchrun; gloo on CPU, NCCL on GPU)."""
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+
+from ..api import load_model, prepare_inputs
+from ..model.descpp import straight_through_sign
+from ..weights import save_weights
+from .config import TrainConfig
+from .loss import booster_terms, make_labels, pair_ap
+
+
+def lr_factor(step: int, warmup: int, total: int, min_ratio: float) -> float:
+    """Linear warm-up to 1, then cosine decay to ``min_ratio`` at ``total`` steps."""
+    if step < warmup:
+        return (step + 1) / warmup
+    progress = min(1.0, (step - warmup) / max(1, total - warmup))
+    return min_ratio + (1.0 - min_ratio) * 0.5 * (1.0 + math.cos(math.pi * progress))
+
+
+def make_dataset(cfg: TrainConfig, cache_dir: Path):
+    kind, _, where = cfg.data.partition(":")
+    extractor = {"orb": "orb", "sift": "sift"}.get(cfg.preset)
+    if extractor is None:
+        raise ValueError(f"training needs an extractor for preset {cfg.preset!r}; orb and sift have one")
+    if kind == "homography":
+        from ..data.homography_pairs import HomographyPairs, PairOptions
+
+        opts = PairOptions(cfg.crop, cfg.max_keypoints, extractor, motion_blur=cfg.motion_blur)
+        return HomographyPairs(where, opts, cfg.seed, cache_dir), cfg.pairs_per_epoch
+    if kind == "megadepth":
+        from ..data.megadepth import MegaDepthPairs
+
+        ds = MegaDepthPairs(where, extractor=extractor, crop=cfg.crop,
+                            max_keypoints=cfg.max_keypoints, seed=cfg.seed, cache_dir=cache_dir)
+        return ds, len(ds)
+    raise ValueError(f"--data must be 'homography:DIR' or 'megadepth:ROOT', got {cfg.data!r}")
+
+
+def _views(pair, config):
+    """Network inputs of both views in Z-order and the ground-truth labels of both directions."""
+    da, ga, pa = prepare_inputs(config, pair.feats_a)
+    db, gb, pb = prepare_inputs(config, pair.feats_b)
+    wab, vab = pair.warp_ab()
+    wba, vba = pair.warp_ba()
+    t = torch.from_numpy
+    kpa, kpb = t(pair.feats_a["keypoints"][pa]).float(), t(pair.feats_b["keypoints"][pb]).float()
+    lab_ab = make_labels(t(wab[pa]), t(vab[pa]), kpb)
+    lab_ba = make_labels(t(wba[pb]), t(vba[pb]), kpa)
+    return (t(da), t(ga)), (t(db), t(gb)), lab_ab, lab_ba
+
+
+class Trainer:
+    def __init__(self, cfg: TrainConfig):
+        self.cfg = cfg
+        self.out = Path(cfg.out)
+        self.world = int(os.environ.get("WORLD_SIZE", "1"))
+        self.rank = int(os.environ.get("RANK", "0"))
+        if self.world > 1 and not dist.is_initialized():
+            dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+        self.device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0"))) \
+            if torch.cuda.is_available() else torch.device("cpu")
+        if cfg.threads:
+            torch.set_num_threads(cfg.threads)
+        torch.manual_seed(cfg.seed)
+        self.model = load_model(cfg.preset, block=cfg.block).to(self.device).train()
+        self.binary = self.model.config.binary
+        self.opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        self.dataset, self.n_pairs = make_dataset(cfg, self.out / "cache")
+        self.steps_per_epoch = cfg.steps_per_epoch(self.n_pairs)
+        self.total_steps = cfg.epochs * self.steps_per_epoch
+        self.step = 0
+        self.writer = None
+
+    # -- checkpoints ----------------------------------------------------------------------------
+    def save_checkpoint(self):
+        """Model, optimiser and RNG state (safetensors + JSON) for an exact resume."""
+        from safetensors.torch import save_file
+
+        if self.rank != 0:
+            return
+        self.out.mkdir(parents=True, exist_ok=True)
+        tensors = {f"model/{k}": v.detach().cpu().contiguous() for k, v in self.model.state_dict().items()}
+        state = self.opt.state_dict()
+        for i, s in state["state"].items():
+            for k, v in s.items():
+                tensors[f"opt/{i}/{k}"] = v.detach().cpu().contiguous().reshape(v.shape)
+        tensors["rng/torch"] = torch.get_rng_state()
+        meta = {"step": str(self.step), "config": json.dumps(self.cfg.__dict__),
+                "param_groups": json.dumps(state["param_groups"]),
+                "model_config": self.model.config.to_json()}
+        tmp = self.out / "checkpoint.tmp"
+        save_file(tensors, str(tmp), metadata=meta)
+        tmp.replace(self.out / "checkpoint.safetensors")
+        save_weights(self.model, self.out / "model.safetensors",
+                     {"steps": str(self.step), "data": self.cfg.data})
+
+    def load_checkpoint(self, path: Path):
+        from safetensors import safe_open
+
+        with safe_open(str(path), framework="pt") as f:
+            meta = f.metadata()
+            tensors = {k: f.get_tensor(k) for k in f.keys()}
+        self.model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model/")})
+        opt_state: dict = {}
+        for k, v in tensors.items():
+            if k.startswith("opt/"):
+                _, i, name = k.split("/", 2)
+                opt_state.setdefault(int(i), {})[name] = v
+        self.opt.load_state_dict({"state": opt_state, "param_groups": json.loads(meta["param_groups"])})
+        torch.set_rng_state(tensors["rng/torch"])
+        self.step = int(meta["step"])
+
+    # -- one optimiser step ---------------------------------------------------------------------
+    def pair_indices(self, step: int) -> list[int]:
+        """The pairs of ``step`` for this process (a fixed shuffle per epoch, sharded by rank)."""
+        epoch, k = divmod(step, self.steps_per_epoch)
+        order = np.random.default_rng([self.cfg.seed, epoch]).permutation(self.n_pairs)
+        batch = order[k * self.cfg.batch_size:(k + 1) * self.cfg.batch_size]
+        return [int(i) for i in batch[self.rank::self.world]]
+
+    def get_pair(self, index: int, step: int):
+        epoch = step // self.steps_per_epoch
+        return self.dataset.get(index, epoch_key=epoch + 1 if self.cfg.resample else 0)
+
+    def train_step(self) -> dict:
+        cfg, model = self.cfg, self.model
+        pairs = [_views(self.get_pair(i, self.step), model.config) for i in self.pair_indices(self.step)]
+        n_anchor = torch.tensor([float(sum(len(p[2].anchors) + len(p[3].anchors) for p in pairs))])
+        if self.world > 1:
+            dist.all_reduce(n_anchor)
+        denom = max(float(n_anchor), 1.0)
+        for g in self.opt.param_groups:
+            g["lr"] = cfg.lr * lr_factor(self.step, cfg.warmup_steps, self.total_steps, cfg.min_lr_ratio)
+        self.opt.zero_grad(set_to_none=False)
+        sums = torch.zeros(4, dtype=torch.float64)  # loss, AP enhanced, AP original, boost
+        for (da, ga), (db, gb), lab_ab, lab_ba in pairs:
+            da, ga, db, gb = (x.to(self.device) for x in (da, ga, db, gb))
+            ctx = torch.autocast(self.device.type, dtype=torch.bfloat16) if cfg.bf16 else _Null()
+            with ctx:
+                ea, eb = model(da, ga).float(), model(db, gb).float()
+            if self.binary:
+                ea, eb = straight_through_sign(ea), straight_through_sign(eb)
+            loss = ea.new_zeros(())
+            for (x, y, ox, oy), lab in (((ea, eb, da, db), lab_ab), ((eb, ea, db, da), lab_ba)):
+                if len(lab.anchors) == 0:
+                    continue
+                lab = type(lab)(*(v.to(self.device) for v in (lab.anchors, lab.pos, lab.neg)))
+                ap_e = pair_ap(x, y, lab, self.binary)
+                with torch.no_grad():
+                    ap_o = pair_ap(ox, oy, lab, self.binary)
+                ap_term, boost = booster_terms(ap_e, ap_o)
+                loss = loss + ap_term.sum() + cfg.boost_weight * boost.sum()
+                sums += torch.tensor([0.0, ap_e.sum().item(), ap_o.sum().item(), boost.sum().item()],
+                                     dtype=torch.float64)
+            sums[0] += loss.item()
+            (loss / denom).backward()
+        if self.world > 1:
+            for p in model.parameters():
+                dist.all_reduce(p.grad)
+            dist.all_reduce(sums)
+        self.opt.step()
+        self.step += 1
+        s = (sums / denom).tolist()
+        return {"step": self.step, "loss": s[0], "ap": s[1], "ap_orig": s[2], "boost": s[3],
+                "anchors": int(n_anchor), "lr": self.opt.param_groups[0]["lr"]}
+
+    # -- validation -----------------------------------------------------------------------------
+    def validate(self) -> dict | None:
+        if not self.cfg.val or self.rank != 0:
+            return None
+        from ..api import Enhancer
+        from ..data.hpatches import synthesize
+        from ..eval.hpatches import evaluate
+        from ..methods import Method
+
+        root = self.out / "val_hpatches"
+        if not root.is_dir():
+            synthesize(self.cfg.val, root, seed=self.cfg.seed)
+        enh = Enhancer.__new__(Enhancer)
+        enh.model, enh.config, enh.device, enh.dtype, enh.trained = \
+            self.model.eval(), self.model.config, self.device, "fp32", True
+        ext = {"orb": "orb", "sift": "sift"}[self.cfg.preset]
+        try:
+            res = evaluate(root, [Method(ext, ext, n_features=None),
+                                  Method(f"{ext}+descpp", ext, enhancer=enh)],
+                           cache_dir=self.out / "val_cache", progress=False,
+                           max_sequences=self.cfg.val_sequences)
+        finally:
+            self.model.train()
+        i3 = res["thresholds"].index(3)
+        return {f"val_mma3_{m.replace('+descpp', '_enh')}": r["mma"]["overall"][i3]
+                for m, r in res["methods"].items()}
+
+    # -- the loop -------------------------------------------------------------------------------
+    def fit(self, resume: bool = False) -> dict:
+        from tqdm import tqdm
+
+        ckpt = self.out / "checkpoint.safetensors"
+        if resume and ckpt.is_file():
+            self.load_checkpoint(ckpt)
+        self.out.mkdir(parents=True, exist_ok=True)
+        if self.cfg.tensorboard and self.rank == 0:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self.writer = SummaryWriter(str(self.out / "tb"))
+        last_step = self.total_steps if self.cfg.max_steps is None else min(self.total_steps, self.cfg.max_steps)
+        log = open(self.out / "metrics.jsonl", "a") if self.rank == 0 else None
+        bar = tqdm(total=last_step, initial=self.step, disable=self.rank != 0, desc="train")
+        record: dict = {}
+        t0 = time.time()
+        while self.step < last_step:
+            record = self.train_step()
+            record["elapsed_s"] = time.time() - t0
+            if self.step % self.steps_per_epoch == 0 or self.step == last_step:
+                record.update(self.validate() or {})
+                record["epoch"] = self.step // self.steps_per_epoch
+            if self.step % self.cfg.checkpoint_every == 0 or self.step == last_step:
+                self.save_checkpoint()
+            if log is not None:
+                log.write(json.dumps(record) + "\n")
+                log.flush()
+            if self.writer is not None:
+                for k, v in record.items():
+                    if isinstance(v, float):
+                        self.writer.add_scalar(k, v, self.step)
+            bar.set_postfix(loss=f"{record['loss']:.3f}", ap=f"{record['ap']:.3f}",
+                            ap0=f"{record['ap_orig']:.3f}", boost=f"{record['boost']:.3f}")
+            bar.update(1)
+        bar.close()
+        if log is not None:
+            log.close()
+        return record
+
+
+class _Null:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
