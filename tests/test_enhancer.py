@@ -1,0 +1,119 @@
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from descpp import Enhancer
+from descpp.binary import pack_bits, unpack_bits
+from descpp.features import features_from_cv2, features_to_cv2
+
+from .conftest import random_features
+
+
+@pytest.fixture(scope="module")
+def orb_enhancer():
+    torch.manual_seed(0)
+    return Enhancer("orb", weights=None, device="cpu")
+
+
+def test_packing_matches_opencv_hamming():
+    rng = np.random.default_rng(0)
+    packed = rng.integers(0, 256, (20, 32), dtype=np.uint8)
+    pm = unpack_bits(packed)
+    assert np.array_equal(pack_bits(pm), packed)
+    ours = (256 - pm @ pm.T) / 2
+    bf = cv2.BFMatcher(cv2.NORM_HAMMING)
+    for i in range(20):
+        for j in range(20):
+            assert ours[i, j] == cv2.norm(packed[i], packed[j], cv2.NORM_HAMMING)
+    m = bf.match(packed[:5], packed[5:])
+    for x in m:
+        assert x.distance == ours[x.queryIdx, 5 + x.trainIdx]
+
+
+def test_enhanced_orb_keeps_format_and_matches_opencv_on_packed_output(orb_enhancer):
+    feats = random_features(300)
+    out = orb_enhancer.enhance(feats)
+    d = out["descriptors"]
+    assert d.dtype == np.uint8 and d.shape == (300, 32)
+    assert out["descriptors_raw"] is feats["descriptors"]
+    # Hamming on the packed output equals the distance of the network's ±1 vectors.
+    desc, geo, perm = orb_enhancer.prepare(feats)
+    signs = np.where(orb_enhancer.run(desc, geo) >= 0, 1.0, -1.0)
+    signs = signs[np.argsort(perm)]
+    assert np.array_equal(pack_bits(signs), d)
+    ham = (256 - signs[:3] @ signs[3:6].T) / 2
+    for i in range(3):
+        for j in range(3):
+            assert ham[i, j] == cv2.norm(d[i], d[3 + j], cv2.NORM_HAMMING)
+
+
+def test_output_follows_the_callers_order(orb_enhancer):
+    feats = random_features(200, seed=1)
+    perm = np.random.default_rng(2).permutation(200)
+    shuffled = {k: (v[perm] if k != "image_size" else v) for k, v in feats.items()}
+    a = orb_enhancer.enhance(feats)["descriptors"]
+    b = orb_enhancer.enhance(shuffled)["descriptors"]
+    assert np.array_equal(a[perm], b)
+
+
+def test_zero_one_and_many_keypoints(orb_enhancer):
+    out = orb_enhancer.enhance(random_features(0))
+    assert out["descriptors"].shape == (0, 32) and out["descriptors"].dtype == np.uint8
+    assert orb_enhancer.enhance(random_features(1))["descriptors"].shape == (1, 32)
+    sift = Enhancer("sift", weights=None, device="cpu")
+    out = sift.enhance(random_features(0, "sift"))
+    assert out["descriptors"].shape == (0, 128) and out["descriptors"].dtype == np.float32
+
+
+@pytest.mark.slow
+def test_twenty_thousand_keypoints(orb_enhancer):
+    out = orb_enhancer.enhance(random_features(20_000, size=(4000, 3000)))
+    assert out["descriptors"].shape == (20_000, 32)
+
+
+def test_torch_in_torch_out(orb_enhancer):
+    feats = {k: torch.as_tensor(v) for k, v in random_features(50).items()}
+    out = orb_enhancer.enhance(feats)
+    assert isinstance(out["descriptors"], torch.Tensor) and out["descriptors"].dtype == torch.uint8
+
+
+def test_float_output_is_unit_norm_and_same_dtype():
+    out = Enhancer("sift", weights=None, device="cpu").enhance(random_features(64, "sift"))
+    assert out["descriptors"].dtype == np.float32
+    np.testing.assert_allclose(np.linalg.norm(out["descriptors"], axis=1), 1, atol=1e-5)
+
+
+@pytest.mark.parametrize("change, error, message", [
+    (lambda f: f.update(descriptors=f["descriptors"][:, :16]), ValueError, "32 bytes"),
+    (lambda f: f.update(descriptors=f["descriptors"].astype(np.float32)), TypeError, "uint8"),
+    (lambda f: f.pop("oris"), ValueError, "oris"),
+    (lambda f: f.update(scales=f["scales"][:-1]), ValueError, "rows"),
+    (lambda f: f["keypoints"].__setitem__((0, 0), np.nan), ValueError, "NaN"),
+    (lambda f: f.update(keypoints=f["keypoints"][:, :1]), ValueError, r"\(N, 2\)"),
+    (lambda f: f.update(image_size=(0, 10)), ValueError, "image_size"),
+    (lambda f: f.pop("image_size"), ValueError, "image_size"),
+])
+def test_bad_inputs_raise_clear_errors(orb_enhancer, change, error, message):
+    feats = random_features(10)
+    change(feats)
+    with pytest.raises(error, match=message):
+        orb_enhancer.enhance(feats)
+
+
+def test_float_preset_rejects_wrong_width():
+    feats = random_features(10, "sift")
+    feats["descriptors"] = feats["descriptors"][:, :64]
+    with pytest.raises(ValueError, match="128-d"):
+        Enhancer("sift", weights=None, device="cpu").enhance(feats)
+
+
+def test_cv2_keypoint_round_trip(astronaut):
+    gray = cv2.cvtColor(astronaut, cv2.COLOR_RGB2GRAY)
+    kps, desc = cv2.ORB_create(200).detectAndCompute(gray, None)
+    feats = features_from_cv2(kps, desc, (gray.shape[1], gray.shape[0]))
+    assert np.allclose(feats["scales"] * 31, [k.size for k in kps])
+    back, d = features_to_cv2(feats)
+    assert np.allclose([k.pt for k in back], [k.pt for k in kps])
+    assert [k.angle for k in back] == pytest.approx([k.angle for k in kps], abs=1e-3)
+    assert np.array_equal(d, desc)

@@ -1,0 +1,38 @@
+import pytest
+import torch
+
+from descpp import CheckpointError, load_model, save_weights
+
+
+def test_safetensors_round_trip_keeps_config(tmp_path):
+    torch.manual_seed(0)
+    m = load_model("orb", block="aft")
+    save_weights(m, tmp_path / "w.safetensors")
+    back = load_model("orb", weights=tmp_path / "w.safetensors")
+    assert back.config.block == "aft" and back.config.num_layers == m.config.num_layers
+    for (k, a), (_, b) in zip(m.state_dict().items(), back.state_dict().items()):
+        assert torch.equal(a, b), k
+
+
+def test_mismatched_and_corrupt_files(tmp_path):
+    save_weights(load_model("orb"), tmp_path / "orb.safetensors")
+    with pytest.raises(CheckpointError, match="preset 'orb', not 'sift'"):
+        load_model("sift", weights=tmp_path / "orb.safetensors")
+    with pytest.raises(CheckpointError, match="trained with"):
+        load_model("orb", weights=tmp_path / "orb.safetensors", block="mamba")
+    (tmp_path / "bad.safetensors").write_bytes(b"not a safetensors file at all")
+    with pytest.raises(CheckpointError, match="not a readable safetensors"):
+        load_model("orb", weights=tmp_path / "bad.safetensors")
+    torch.save(load_model("orb").state_dict(), tmp_path / "orb.pt")
+    with pytest.raises(CheckpointError, match="shape mismatch"):
+        load_model("sift", weights=tmp_path / "orb.pt")
+    with pytest.raises(FileNotFoundError):
+        load_model("orb", weights=tmp_path / "missing.safetensors")
+
+
+def test_pickled_objects_are_refused(tmp_path):
+    import argparse  # any class outside torch's weights_only allow-list
+
+    torch.save({"x": argparse.Namespace(payload=1)}, tmp_path / "evil.pt")
+    with pytest.raises(CheckpointError, match="not a loadable"):
+        load_model("orb", weights=tmp_path / "evil.pt")
