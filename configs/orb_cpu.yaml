@@ -1,4 +1,4 @@
-# The run that produced src/descpp/weights/orb.safetensors (2-core CPU, bf16 autocast).
+# The run that produced src/descpp/weights/orb.safetensors (2-core CPU shared with a second run, one thread each, bf16 autocast).
 # The authors' defaults, except a shorter schedule that fits a CPU: batch 8, 50 warm-up steps.
 preset: orb
 lr: 0.001
@@ -6,7 +6,7 @@ weight_decay: 0.01
 warmup_steps: 50
 min_lr_ratio: 0.01
 batch_size: 8
-epochs: 12
+epochs: 8
 pairs_per_epoch: 400
 seed: 42
 crop: 512
@@ -14,3 +14,4 @@ max_keypoints: 2048
 bf16: true
 checkpoint_every: 10
 val_sequences: 8
+threads: 1

@@ -31,7 +31,7 @@ def photo_dir(tmp_path_factory):
     from descpp.data.images import write_skimage_photos
 
     out = tmp_path_factory.mktemp("photos")
-    for p in write_skimage_photos(out, ("astronaut", "coffee", "chelsea", "rocket")):
+    for p in write_skimage_photos(out, ("astronaut.png", "coffee.png", "chelsea.png", "rocket.jpg")):
         img = cv2.imread(str(p))
         cv2.imwrite(str(p), cv2.resize(img, (320, 240), interpolation=cv2.INTER_AREA))
     return out

@@ -59,9 +59,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _registrars():
     from .demo import register as demo
+    from .eval.cli import register as evaluation
     from .train.cli import register as train
 
-    return [demo, train]
+    return [demo, evaluation, train]
 
 
 def main(argv: list[str] | None = None) -> int:

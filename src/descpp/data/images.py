@@ -7,10 +7,11 @@ import numpy as np
 
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".ppm", ".pgm", ".bmp", ".tif", ".tiff", ".webp"}
 
-# scikit-image's bundled natural photos (no download needed). descpp never trains on them:
-# they are the built-in evaluation images of the demo and the tests.
-SKIMAGE_PHOTOS = ("astronaut", "coffee", "chelsea", "rocket", "motorcycle_left", "camera",
-                  "brick", "gravel", "grass", "immunohistochemistry", "retina", "hubble_deep_field")
+# Natural photos bundled inside scikit-image's wheel (read from its data folder: no download).
+# descpp never trains on them: they are the built-in evaluation images of the demo and the tests.
+SKIMAGE_PHOTOS = ("astronaut.png", "coffee.png", "chelsea.png", "rocket.jpg", "motorcycle_left.png",
+                  "camera.png", "brick.png", "gravel.png", "grass.png", "ihc.png", "retina.jpg",
+                  "hubble_deep_field.jpg")
 
 
 def list_images(folder: str | Path) -> list[Path]:
@@ -34,22 +35,22 @@ def read_image(path: str | Path, gray: bool = False) -> np.ndarray:
     return img if gray else cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
+def skimage_data_dir() -> Path:
+    import skimage.data
+
+    return Path(skimage.data.__file__).parent
+
+
 def write_skimage_photos(out: str | Path, names=SKIMAGE_PHOTOS) -> list[Path]:
-    """Write scikit-image's bundled photos as PNG into ``out`` (RGB; grey ones replicated)."""
+    """Copy scikit-image's bundled photos as RGB PNG files into ``out``."""
     import cv2
-    from skimage import data
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     paths = []
     for name in names:
-        img = getattr(data, name)()
-        if img.ndim == 2:
-            img = np.stack([img] * 3, axis=-1)
-        img = img[..., :3]
-        if img.dtype != np.uint8:
-            img = np.clip(img * (255.0 if img.max() <= 1 else 1.0), 0, 255).astype(np.uint8)
-        path = out / f"{name}.png"
+        img = read_image(skimage_data_dir() / name)
+        path = out / (Path(name).stem + ".png")
         cv2.imwrite(str(path), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
         paths.append(path)
     return paths

@@ -1,6 +1,8 @@
 """SIFT through pycolmap with the authors' options (first_octave 0, peak_threshold 0.01, L2)."""
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 from .base import to_gray
@@ -34,7 +36,9 @@ class ColmapSIFT:
         except ImportError as exc:
             raise ImportError("the 'sift' extractor needs pycolmap: pip install 'descpp[sift]' "
                               "(or use 'sift-opencv')") from exc
-        self.sift = pycolmap.Sift(options=_sift_options(max_features), device=pycolmap.Device.cpu)
+        with warnings.catch_warnings():  # pycolmap 4 deprecates Sift but keeps it working
+            warnings.simplefilter("ignore", DeprecationWarning)
+            self.sift = pycolmap.Sift(options=_sift_options(max_features), device=pycolmap.Device.cpu)
 
     def __call__(self, image: np.ndarray) -> dict:
         gray = to_gray(image)

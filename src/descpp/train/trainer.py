@@ -71,6 +71,12 @@ class Trainer:
             if torch.cuda.is_available() else torch.device("cpu")
         if cfg.threads:
             torch.set_num_threads(cfg.threads)
+            try:
+                import numba
+
+                numba.set_num_threads(min(cfg.threads, numba.config.NUMBA_NUM_THREADS))
+            except ImportError:
+                pass
         torch.manual_seed(cfg.seed)
         self.model = load_model(cfg.preset, block=cfg.block).to(self.device).train()
         self.binary = self.model.config.binary

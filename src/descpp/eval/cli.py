@@ -1,0 +1,118 @@
+"""``descpp eval hpatches``, ``descpp data synth-hpatches`` and ``descpp match``."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+
+def register(sub):
+    p = sub.add_parser("eval", help="evaluations")
+    esub = p.add_subparsers(dest="eval_command", required=True)
+    h = esub.add_parser("hpatches", help="MMA on HPatches sequences (D2-Net protocol)")
+    h.add_argument("--root", required=True, help="folder in hpatches-sequences-release layout")
+    h.add_argument("--method", action="append", required=True,
+                   help="orb | orb-opencv | sift | sift-opencv | <extractor>+descpp[:WEIGHTS]; repeatable")
+    h.add_argument("--n-features", type=int, default=None,
+                   help="keypoints per image (ORB default 3000 here, as the authors' HPatches runs)")
+    h.add_argument("--cache", default=None, help="feature cache folder (default ROOT/.descpp_cache)")
+    h.add_argument("--no-cache", action="store_true")
+    h.add_argument("--json", default=None, help="write results JSON here ('-' for stdout)")
+    h.add_argument("--plot", default=None, help="write the three-panel MMA plot (PNG)")
+    h.add_argument("--markdown", default=None, help="write the markdown table here")
+    h.add_argument("--max-sequences", type=int, default=None)
+    h.set_defaults(func=run_hpatches)
+
+    d = sub.add_parser("data", help="datasets")
+    dsub = d.add_subparsers(dest="data_command", required=True)
+    s = dsub.add_parser("synth-hpatches", help="write a synthetic benchmark in HPatches' layout")
+    s.add_argument("--images", required=True, help="folder of photos")
+    s.add_argument("--out", required=True)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--max-side", type=int, default=640)
+    s.set_defaults(func=run_synth)
+
+    m = sub.add_parser("match", help="match two images and draw the matches")
+    m.add_argument("image1")
+    m.add_argument("image2")
+    m.add_argument("--method", default="orb")
+    m.add_argument("--H", default=None, help="ground-truth homography file (image1 -> image2)")
+    m.add_argument("--threshold", type=float, default=3.0, help="pixels for a correct match")
+    m.add_argument("--n-features", type=int, default=None)
+    m.add_argument("--viz", default=None, help="write the visualisation (PNG)")
+    m.add_argument("--json", action="store_true")
+    m.set_defaults(func=run_match)
+
+
+def _methods(specs, n_features):
+    from ..methods import parse_method
+
+    return [parse_method(s, n_features) for s in specs]
+
+
+def run_hpatches(args) -> int:
+    from .hpatches import evaluate
+    from .report import markdown_table, plot_mma
+
+    n = args.n_features if args.n_features is not None else None
+    methods = _methods(args.method, n)
+    for m in methods:
+        if m.n_features is None and m.preset == "orb":
+            m.n_features = 3000
+    cache = None if args.no_cache else (args.cache or Path(args.root) / ".descpp_cache")
+    results = evaluate(args.root, methods, cache_dir=cache, max_sequences=args.max_sequences)
+    table = markdown_table(results)
+    if args.json == "-":
+        print(json.dumps(results, indent=2))
+    else:
+        print(table)
+        if args.json:
+            Path(args.json).write_text(json.dumps(results, indent=2))
+    if args.markdown:
+        Path(args.markdown).write_text(table + "\n")
+    if args.plot:
+        plot_mma(results, args.plot)
+    return 0
+
+
+def run_synth(args) -> int:
+    from ..data.hpatches import synthesize
+
+    written = synthesize(args.images, args.out, seed=args.seed, max_side=args.max_side)
+    print(f"wrote {len(written)} sequences to {args.out}")
+    return 0
+
+
+def run_match(args) -> int:
+    import numpy as np
+
+    from ..data.images import read_image
+    from ..matching import match
+    from .hpatches import pair_accuracy
+    from .viz import draw_matches
+
+    method = _methods([args.method], args.n_features)[0]
+    extractor, enhancer = method.build()
+    imgs = [read_image(p) for p in (args.image1, args.image2)]
+    feats = [extractor(im) for im in imgs]
+    if enhancer is not None:
+        feats = [enhancer.enhance(f) for f in feats]
+    dists, idxs = match(feats[0]["descriptors"], feats[1]["descriptors"])
+    report = {"method": method.name, "n_features": [len(f["keypoints"]) for f in feats],
+              "n_matches": int(len(idxs))}
+    correct = None
+    if args.H:
+        H = np.loadtxt(args.H)
+        from ..data.augment import warp_points
+
+        err = np.linalg.norm(warp_points(H, feats[0]["keypoints"][idxs[:, 0]])
+                             - feats[1]["keypoints"][idxs[:, 1]], axis=1)
+        correct = err <= args.threshold
+        report["n_correct"] = int(correct.sum())
+        report["precision"] = float(pair_accuracy(feats[0]["keypoints"], feats[1]["keypoints"], idxs, H,
+                                                  (args.threshold,))[0])
+    if args.viz:
+        draw_matches(imgs[0], imgs[1], feats[0]["keypoints"], feats[1]["keypoints"], idxs, correct,
+                     args.viz, title=method.name)
+    print(json.dumps(report) if args.json else
+          " ".join(f"{k}={v}" for k, v in report.items()))
+    return 0
