@@ -45,7 +45,7 @@ def test_enhancer_on_raw_pycolmap_features(anchors):
     """Through the Enhancer (OpenCV-convention input, stable Z-order): rows outside Z-order ties
     are the release's within float tolerance; tied rows differ as the release README explains."""
     ckpt, ref = anchors
-    enh = Enhancer("sift", weights=ckpt, device="cpu")
+    enh = Enhancer("sift", weights=ckpt, device="cpu", dtype="fp32")
     raw = ref["raw_keypoints_0"]
     h, w = ref["image_shape_0"]
     feats = {"keypoints": raw[:, :2] - 0.5, "scales": raw[:, 2], "oris": raw[:, 3],

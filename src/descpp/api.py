@@ -52,6 +52,16 @@ def _merge_stored(stored: ModelConfig, preset: str, overrides: dict, path) -> Mo
     return stored.replace(**runtime) if runtime else stored
 
 
+def default_dtype(device: torch.device) -> str:
+    """bf16 where the CPU multiplies bf16 natively (AMX or AVX512-BF16), fp32 elsewhere."""
+    if device.type != "cpu":
+        return "fp32"
+    cpu = torch.cpu
+    native = getattr(cpu, "_is_amx_tile_supported", lambda: False)() or \
+        getattr(cpu, "_is_avx512_bf16_supported", lambda: False)()
+    return "bf16" if native else "fp32"
+
+
 def normalize_keypoints(xy: np.ndarray, image_size) -> np.ndarray:
     """SuperGlue-style ``(p - c) / (0.7 * max(W, H))`` with ``c = (W/2, H/2)``, in float32."""
     w, h = float(image_size[0]), float(image_size[1])
@@ -76,22 +86,32 @@ class Enhancer:
         weights: see :func:`load_model`; ``"default"`` uses the shipped weights (a warning and random
             initialisation when this version ships none).
         device: torch device; default CUDA when available, else CPU.
-        dtype: ``"fp32"`` or ``"bf16"`` (bf16 matmuls; the scan stays fp32).
+        dtype: ``"fp32"``, ``"bf16"`` (bf16 matmuls; the scan, LayerNorms and softmaxes stay fp32)
+            or ``"auto"``: bf16 on CPUs with native bf16 matmuls (AMX / AVX512-BF16), else fp32.
     """
 
     def __init__(self, preset: str = "orb", weights: str | Path | None = "default",
-                 device: str | torch.device | None = None, dtype: str = "fp32", **overrides):
+                 device: str | torch.device | None = None, dtype: str = "auto", **overrides):
         if str(weights) == "default" and default_weights_path(preset) is None:
             warnings.warn(f"no shipped weights for {preset!r}: the Enhancer is UNTRAINED", stacklevel=2)
             weights = None
         self.trained = weights is not None
         self.device = torch.device(device) if device is not None else torch.device(
             "cuda" if torch.cuda.is_available() else "cpu")
-        if dtype not in ("fp32", "bf16"):
-            raise ValueError(f"dtype must be 'fp32' or 'bf16', got {dtype!r}")
-        self.dtype = dtype
+        if dtype not in ("fp32", "bf16", "auto"):
+            raise ValueError(f"dtype must be 'fp32', 'bf16' or 'auto', got {dtype!r}")
+        self.dtype = default_dtype(self.device) if dtype == "auto" else dtype
         self.model = load_model(preset, weights, **overrides).to(self.device)
         self.config = self.model.config
+
+    @classmethod
+    def from_model(cls, model: DescPP, device=None, dtype: str = "fp32") -> "Enhancer":
+        """Wrap an existing network (e.g. the one being trained) without loading weights."""
+        self = cls.__new__(cls)
+        self.model, self.config, self.trained = model, model.config, True
+        self.device = torch.device(device) if device is not None else next(model.parameters()).device
+        self.dtype = default_dtype(self.device) if dtype == "auto" else dtype
+        return self
 
     def prepare(self, features: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Network inputs in Z-order and the permutation; see :func:`prepare_inputs`."""

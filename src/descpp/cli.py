@@ -58,11 +58,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _registrars():
+    from .bench import register as bench
     from .demo import register as demo
     from .eval.cli import register as evaluation
+    from .export import register as export
     from .train.cli import register as train
 
-    return [demo, evaluation, train]
+    return [demo, evaluation, train, bench, export]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -55,8 +55,7 @@ def resolve_backend(backend: str, device: torch.device) -> str:
     if backend == "auto":
         if device.type == "cuda":
             return "mamba_ssm" if _mamba_ssm_fn() is not None else "torch"
-        if device.type == "cpu" and _has("numba") and not torch.jit.is_tracing() \
-                and not torch.onnx.is_in_onnx_export():
+        if device.type == "cpu" and _has("numba") and not exporting():
             return "numba"
         return "torch"
     if backend not in BACKENDS:
@@ -66,6 +65,22 @@ def resolve_backend(backend: str, device: torch.device) -> str:
     if backend == "mamba_ssm" and (device.type != "cuda" or _mamba_ssm_fn() is None):
         raise ValueError("the mamba_ssm scan backend needs CUDA tensors and the mamba_ssm package")
     return backend
+
+
+def exporting() -> bool:
+    """True while torch.export/dynamo, TorchScript tracing or the ONNX exporter records a graph."""
+    return torch.compiler.is_compiling() or torch.jit.is_tracing() or torch.onnx.is_in_onnx_export()
+
+
+_SCRIPTED = None
+
+
+def _scripted_chunked():
+    """TorchScript version of :func:`scan_chunked`: its loops stay loops inside traced graphs."""
+    global _SCRIPTED
+    if _SCRIPTED is None:
+        _SCRIPTED = torch.jit.script(scan_chunked)
+    return _SCRIPTED
 
 
 def selective_scan(u, delta, A, B, C, D, backend: str = "auto") -> torch.Tensor:
@@ -81,8 +96,10 @@ def selective_scan(u, delta, A, B, C, D, backend: str = "auto") -> torch.Tensor:
         fn = _mamba_ssm_fn()
         y = fn(u.transpose(1, 2).contiguous(), delta.transpose(1, 2).contiguous(), A,
                B.transpose(1, 2).contiguous(), C.transpose(1, 2).contiguous(), D).transpose(1, 2)
+    elif torch.jit.is_tracing():
+        y = _scripted_chunked()(u, delta, A, B, C, D)
     else:
-        y = scan_chunked(u, delta, A, B, C, D)
+        y = scan_chunked(u, delta, A, B, C, D, CHUNK, torch.compiler.is_compiling())
     return y.to(dtype)
 
 
@@ -97,30 +114,32 @@ def scan_reference(u, delta, A, B, C, D):
     return torch.stack(ys, dim=1) + u * D
 
 
-def scan_chunked(u, delta, A, B, C, D, chunk: int = CHUNK):
-    """Chunked scan in plain PyTorch ops, differentiable by autograd and ONNX-exportable.
+def scan_chunked(u: torch.Tensor, delta: torch.Tensor, A: torch.Tensor, B: torch.Tensor,
+                 C: torch.Tensor, D: torch.Tensor, chunk: int = 16, fixed_steps: bool = False) -> torch.Tensor:
+    """Chunked scan in plain PyTorch ops, differentiable by autograd and exportable.
 
     The sequence is padded with delta = 0 (decay 1, no input) to a multiple of ``chunk``. Inside
     each chunk the recurrence runs from a zero state for all chunks at once (a fixed loop of
     ``chunk`` steps); the chunk-end states are then combined by a Hillis-Steele prefix scan over
     chunks. Only products of decays in (0, 1] appear, so nothing overflows (unlike log-space
-    cumulative sums).
+    cumulative sums). ``fixed_steps`` runs all 16 doubling steps instead of
+    stopping at the number of chunks, so that a recorded graph fits every length.
     """
-    bt, n, e = u.shape
+    bt, n, e = u.shape[0], u.shape[1], u.shape[2]
     s = A.shape[1]
-    pad = (-n) % chunk
-    if pad:
-        u = torch.nn.functional.pad(u, (0, 0, 0, pad))
-        delta = torch.nn.functional.pad(delta, (0, 0, 0, pad))
-        B = torch.nn.functional.pad(B, (0, 0, 0, pad))
-        C = torch.nn.functional.pad(C, (0, 0, 0, pad))
+    pad = (chunk - n % chunk) % chunk
+    u = torch.nn.functional.pad(u, [0, 0, 0, pad])
+    delta = torch.nn.functional.pad(delta, [0, 0, 0, pad])
+    B = torch.nn.functional.pad(B, [0, 0, 0, pad])
+    C = torch.nn.functional.pad(C, [0, 0, 0, pad])
     nc = (n + pad) // chunk
     dt = delta.reshape(bt, nc, chunk, e, 1)
     decay = torch.exp(dt * A)                                   # (bt, nc, T, E, S)
     inp = dt * B.reshape(bt, nc, chunk, 1, s) * u.reshape(bt, nc, chunk, e, 1)
     h = torch.zeros_like(inp[:, :, 0])
     p = torch.ones_like(h)
-    hs, ps = [], []
+    hs: list[torch.Tensor] = []
+    ps: list[torch.Tensor] = []
     for t in range(chunk):
         h = decay[:, :, t] * h + inp[:, :, t]
         p = decay[:, :, t] * p
@@ -128,23 +147,26 @@ def scan_chunked(u, delta, A, B, C, D, chunk: int = CHUNK):
         ps.append(p)
     h_local = torch.stack(hs, dim=2)                            # states from a zero start
     p_local = torch.stack(ps, dim=2)                            # decay since the chunk start
-    carry = _prefix_states(p_local[:, :, -1], h_local[:, :, -1])  # state at each chunk end
+    carry = _prefix_states(p_local[:, :, -1], h_local[:, :, -1], fixed_steps)
     start = torch.cat([torch.zeros_like(carry[:, :1]), carry[:, :-1]], dim=1)
     states = h_local + p_local * start[:, :, None]
     y = (states * C.reshape(bt, nc, chunk, 1, s)).sum(-1).reshape(bt, nc * chunk, e)
     return y[:, :n] + u[:, :n] * D
 
 
-def _prefix_states(a, b):
-    """Inclusive scan of h_c = a_c * h_{c-1} + b_c over dim 1, in log2(#chunks) doubling steps."""
+def _prefix_states(a: torch.Tensor, b: torch.Tensor, fixed_steps: bool) -> torch.Tensor:
+    """Inclusive scan of h_c = a_c * h_{c-1} + b_c over dim 1 by doubling steps."""
     nc = a.shape[1]
-    k = 1
-    while k < nc:
-        a_prev = torch.nn.functional.pad(a, (0, 0, 0, 0, k, 0), value=1.0)[:, :nc]
-        b_prev = torch.nn.functional.pad(b, (0, 0, 0, 0, k, 0), value=0.0)[:, :nc]
-        b = a * b_prev + b
-        a = a * a_prev
-        k *= 2
+    idx = torch.arange(nc, dtype=torch.long, device=a.device)
+    for j in range(16):  # 2^16 chunks of 16 steps: sequences of up to ~1 M keypoints
+        k = 1 << j
+        if not fixed_steps and k >= nc:
+            break
+        src = idx - k
+        ok = (src >= 0).reshape(1, -1, 1, 1)
+        src = src.clamp(min=0)
+        b = torch.where(ok, a * b[:, src], 0.0) + b
+        a = torch.where(ok, a * a[:, src], a)
     return b
 
 

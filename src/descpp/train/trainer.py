@@ -192,9 +192,7 @@ class Trainer:
         root = self.out / "val_hpatches"
         if not root.is_dir():
             synthesize(self.cfg.val, root, seed=self.cfg.seed)
-        enh = Enhancer.__new__(Enhancer)
-        enh.model, enh.config, enh.device, enh.dtype, enh.trained = \
-            self.model.eval(), self.model.config, self.device, "fp32", True
+        enh = Enhancer.from_model(self.model.eval(), self.device)
         ext = {"orb": "orb", "sift": "sift"}[self.cfg.preset]
         try:
             res = evaluate(root, [Method(ext, ext, n_features=None),

@@ -1,0 +1,259 @@
+"""``descpp bench``: the paper's module-level runtime table on this machine.
+
+For each context block, dtype and keypoint count: median / min / spread of repeated forward passes
+after warm-up, parameters, peak memory, and the ratio to the AFT-only block measured in the same
+run; the matmul floor (the model's matmul FLOPs over the matmul throughput measured in the same
+run); and the whole front-end cost per frame (extract + enhance + match).
+"""
+from __future__ import annotations
+
+import json
+import platform
+import statistics
+import time
+from contextlib import nullcontext
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .api import load_model
+from .config import BLOCKS
+
+
+def device_description(device: torch.device) -> str:
+    if device.type == "cuda":
+        return f"{torch.cuda.get_device_name(device)} (CUDA {torch.version.cuda}, torch {torch.__version__})"
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{cpu}, {torch.get_num_threads()} threads (torch {torch.__version__})"
+
+
+def _autocast(device: torch.device, dtype: str):
+    return torch.autocast(device.type, dtype=torch.bfloat16) if dtype == "bf16" else nullcontext()
+
+
+def _sync(device):
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def time_call(fn, device, repeats: int, warmup: int) -> list[float]:
+    for _ in range(warmup):
+        fn()
+    _sync(device)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        _sync(device)
+        times.append((time.perf_counter() - t0) * 1e3)
+    return times
+
+
+def matmul_flops(model, n: int) -> float:
+    """FLOPs of the model's matrix products for one image of ``n`` keypoints."""
+    flops = 0.0
+    for m in model.modules():
+        if isinstance(m, torch.nn.Linear):
+            flops += 2.0 * n * m.in_features * m.out_features
+        elif isinstance(m, torch.nn.MultiheadAttention):
+            d = m.embed_dim
+            flops += 2.0 * n * d * 4 * d + 2.0 * 2 * n * n * d  # projections + QK^T and AV
+    return flops
+
+
+def matmul_throughput(device, dtype: str, repeats: int = 10) -> float:
+    """Measured FLOP/s of a layer-shaped GEMM (2048 x 256 @ 256 x 1024) in ``dtype``."""
+    t = torch.bfloat16 if dtype == "bf16" else torch.float32
+    a = torch.randn(2048, 256, device=device, dtype=t)
+    b = torch.randn(256, 1024, device=device, dtype=t)
+    times = time_call(lambda: a @ b, device, repeats, 3)
+    return 2.0 * 2048 * 256 * 1024 / (statistics.median(times) / 1e3)
+
+
+def _peak_memory_mb(fn, device) -> float:
+    if device.type == "cuda":
+        torch.cuda.reset_peak_memory_stats(device)
+        fn()
+        torch.cuda.synchronize(device)
+        return torch.cuda.max_memory_allocated(device) / 2**20
+    try:  # Linux: reset the peak RSS, run once, read it back
+        Path("/proc/self/clear_refs").write_text("5")
+        fn()
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return float("nan")
+
+
+def run_benchmark(preset: str = "orb", blocks=BLOCKS, sizes=(500, 1000, 2000, 4000, 8000),
+                  dtypes=("fp32",), repeats: int = 10, warmup: int = 3, device=None,
+                  pipeline_sizes=(1000, 2000), progress: bool = True) -> dict:
+    from tqdm import tqdm
+
+    device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
+    results = []
+    floors: dict = {}
+    throughput = {dt: matmul_throughput(device, dt) for dt in dtypes}
+    jobs = [(b, dt, n) for b in blocks for dt in dtypes for n in sizes]
+    models = {b: load_model(preset, block=b).to(device).eval() for b in blocks}
+    for block, dtype, n in tqdm(jobs, desc="bench", disable=not progress):
+        model = models[block]
+        cfg = model.config
+        g = torch.Generator().manual_seed(n)
+        d = torch.randn(n, cfg.descriptor_dim, generator=g).sign().to(device)
+        k = (torch.randn(n, len(cfg.geometry), generator=g) * 0.5).to(device)
+
+        def fwd():
+            with torch.inference_mode(), _autocast(device, dtype):
+                model(d, k)
+
+        times = time_call(fwd, device, repeats, warmup)
+        flops = matmul_flops(model, n)
+        results.append({
+            "block": block, "preset": preset, "dtype": dtype, "n": n,
+            "median_ms": statistics.median(times), "min_ms": min(times),
+            "iqr_ms": float(np.subtract(*np.percentile(times, [75, 25]))),
+            "params": sum(p.numel() for p in model.parameters()),
+            "matmul_gflop": flops / 1e9, "peak_memory_mb": _peak_memory_mb(fwd, device),
+        })
+        if block == blocks[0]:
+            floors.setdefault(dtype, {})[str(n)] = flops / throughput[dtype] * 1e3
+    by_key = {(r["block"], r["dtype"], r["n"]): r for r in results}
+    for r in results:
+        ref = by_key.get(("aft", r["dtype"], r["n"]))
+        r["ratio_to_aft"] = r["median_ms"] / ref["median_ms"] if ref else None
+    out = {"device": device_description(device), "preset": preset, "repeats": repeats,
+           "results": results, "matmul_tflops": {k: v / 1e12 for k, v in throughput.items()},
+           "matmul_floor_ms": floors, "matmul_floor_block": blocks[0]}
+    if pipeline_sizes:
+        out["pipeline"] = pipeline_cost(preset, pipeline_sizes, device, dtypes[-1], repeats=max(3, repeats // 2))
+    return out
+
+
+def pipeline_cost(preset: str, sizes, device, dtype: str, repeats: int = 5) -> list[dict]:
+    """Per-frame cost of extract + enhance + match on a 640 x 480 photo (ORB preset only)."""
+    if preset != "orb":
+        return []
+    import cv2
+
+    from .api import Enhancer
+    from .data.images import read_image, skimage_data_dir
+    from .features import get_extractor
+    from .matching import match
+
+    img = cv2.resize(read_image(skimage_data_dir() / "astronaut.png"), (640, 480))
+    rows = []
+    for n in sizes:
+        ext = get_extractor("orb", n_features=n)
+        enh = Enhancer("orb", weights=None, device=device, dtype=dtype)
+        feats = ext(img)
+        other = enh.enhance(ext(cv2.GaussianBlur(img, (3, 3), 0)))
+        t_ext = time_call(lambda: ext(img), device, repeats, 1)
+        t_enh = time_call(lambda: enh.enhance(feats), device, repeats, 1)
+        enhanced = enh.enhance(feats)
+        t_match = time_call(lambda: match(enhanced["descriptors"], other["descriptors"]), device, repeats, 1)
+        med = statistics.median
+        rows.append({"n_features": n, "keypoints": len(feats["keypoints"]), "dtype": dtype,
+                     "extract_ms": med(t_ext), "enhance_ms": med(t_enh), "match_ms": med(t_match),
+                     "total_ms": med(t_ext) + med(t_enh) + med(t_match)})
+    return rows
+
+
+def markdown_table(res: dict) -> str:
+    sizes = sorted({r["n"] for r in res["results"]})
+    lines = [f"Device: {res['device']}", "",
+             "| block | dtype | params | " + " | ".join(f"N={n}" for n in sizes) + " |",
+             "|---|---|---|" + "---|" * len(sizes)]
+    for block in dict.fromkeys(r["block"] for r in res["results"]):
+        for dtype in dict.fromkeys(r["dtype"] for r in res["results"]):
+            rows = {r["n"]: r for r in res["results"] if r["block"] == block and r["dtype"] == dtype}
+            if not rows:
+                continue
+            p = next(iter(rows.values()))["params"]
+            cells = []
+            for n in sizes:
+                r = rows.get(n)
+                ratio = "" if not r or r["ratio_to_aft"] is None else f" ({r['ratio_to_aft']:.2f}x)"
+                cells.append("-" if not r else f"{r['median_ms']:.1f}{ratio}")
+            lines.append(f"| {block} | {dtype} | {p / 1e6:.2f} M | " + " | ".join(cells) + " |")
+    for dtype, floor in res["matmul_floor_ms"].items():
+        lines.append(f"| matmul floor ({res['matmul_floor_block']}) | {dtype} | "
+                     f"{res['matmul_tflops'][dtype]:.2f} TFLOP/s | "
+                     + " | ".join(f"{floor[str(n)]:.1f}" if str(n) in floor else "-" for n in sizes) + " |")
+    for p in res.get("pipeline", []):
+        lines.append(f"\nPipeline per frame, {p['keypoints']} keypoints ({p['dtype']}): extract "
+                     f"{p['extract_ms']:.1f} ms + enhance {p['enhance_ms']:.1f} ms + match "
+                     f"{p['match_ms']:.1f} ms = {p['total_ms']:.1f} ms")
+    return "\n".join(lines)
+
+
+def plot(res: dict, out):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    for block in dict.fromkeys(r["block"] for r in res["results"]):
+        for dtype in dict.fromkeys(r["dtype"] for r in res["results"]):
+            rows = sorted((r["n"], r["median_ms"]) for r in res["results"]
+                          if r["block"] == block and r["dtype"] == dtype)
+            if rows:
+                ax.plot(*zip(*rows), marker="o", ls="-" if dtype == "fp32" else "--", label=f"{block} {dtype}")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("keypoints N")
+    ax.set_ylabel("forward time [ms] (median)")
+    ax.set_title(res["device"][:60], fontsize=8)
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+
+
+def register(sub):
+    p = sub.add_parser("bench", help="runtime table: blocks x N x dtype")
+    p.add_argument("--preset", default="orb")
+    p.add_argument("--block", action="append", choices=BLOCKS, help="repeatable; default all four")
+    p.add_argument("--sizes", default="500,1000,2000,4000,8000")
+    p.add_argument("--dtype", action="append", choices=("fp32", "bf16"), help="repeatable; default fp32")
+    p.add_argument("--repeats", type=int, default=10)
+    p.add_argument("--warmup", type=int, default=3)
+    p.add_argument("--device", default=None)
+    p.add_argument("--no-pipeline", action="store_true")
+    p.add_argument("--json", default=None, help="write results JSON ('-' for stdout)")
+    p.add_argument("--markdown", default=None)
+    p.add_argument("--plot", default=None)
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    blocks = tuple(args.block or BLOCKS)
+    if "aft" not in blocks:
+        blocks = blocks + ("aft",)  # ratios are measured against the AFT-only block
+    sizes = tuple(int(s) for s in args.sizes.split(",") if s)
+    res = run_benchmark(args.preset, blocks, sizes, tuple(args.dtype or ("fp32",)), args.repeats,
+                        args.warmup, args.device, () if args.no_pipeline else (1000, 2000))
+    table = markdown_table(res)
+    if args.json == "-":
+        print(json.dumps(res, indent=2))
+    else:
+        print(table)
+        if args.json:
+            Path(args.json).write_text(json.dumps(res, indent=2))
+    if args.markdown:
+        Path(args.markdown).write_text(table + "\n")
+    if args.plot:
+        plot(res, args.plot)
+    return 0

@@ -1,0 +1,107 @@
+"""Export to ONNX and TorchScript for C++ runtimes (ORB-SLAM2/3 through ONNX Runtime or LibTorch).
+
+The graph takes the network-ready inputs of :meth:`DescPP.forward` for one image:
+``descriptors`` (N, D) float32 (±1 bits for ORB) and ``keypoints`` (N, G) float32 (normalised,
+Z-ordered), and returns ``enhanced`` (N, D): tanh values for binary presets, unit vectors for float
+ones. Packing, Z-order and un-sorting stay with the caller (see integrations/orbslam). N is
+dynamic and the scan is not unrolled over N: it runs the exportable chunked scan.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+from .model import DescPP
+
+
+class _Single(torch.nn.Module):
+    def __init__(self, model: DescPP):
+        super().__init__()
+        self.model = model
+
+    def forward(self, descriptors: torch.Tensor, keypoints: torch.Tensor) -> torch.Tensor:
+        return self.model(descriptors, keypoints)
+
+
+def example_inputs(model: DescPP, n: int = 64, seed: int = 0):
+    cfg = model.config
+    g = torch.Generator().manual_seed(seed)
+    d = torch.randn(n, cfg.descriptor_dim, generator=g)
+    d = d.sign() if cfg.binary else torch.nn.functional.normalize(d, dim=-1)
+    k = torch.randn(n, len(cfg.geometry), generator=g) * 0.5
+    return d, k
+
+
+def export_onnx(model: DescPP, out: str | Path, opset: int = 18) -> Path:
+    """Write an ONNX graph with a dynamic keypoint count."""
+    model = model.eval().set_scan_backend("torch")
+    wrapper = _Single(model)
+    n = torch.export.Dim("num_keypoints", min=1, max=1 << 20)
+    torch.onnx.export(wrapper, example_inputs(model), str(out), dynamo=True, opset_version=opset,
+                      input_names=["descriptors", "keypoints"], output_names=["enhanced"],
+                      dynamic_shapes={"descriptors": {0: n}, "keypoints": {0: n}},
+                      external_data=False, optimize=True, verbose=False)
+    model.set_scan_backend("auto")
+    return Path(out)
+
+
+def export_torchscript(model: DescPP, out: str | Path) -> Path:
+    """Write a TorchScript module (``torch.jit.load`` / LibTorch ``torch::jit::load``)."""
+    model = model.eval().set_scan_backend("torch")
+    with torch.no_grad():
+        traced = torch.jit.trace(_Single(model), example_inputs(model), check_trace=False)
+    traced.save(str(out))
+    model.set_scan_backend("auto")
+    return Path(out)
+
+
+def register(sub):
+    p = sub.add_parser("export", help="export to ONNX or TorchScript")
+    p.add_argument("--preset", default="orb")
+    p.add_argument("--weights", default="default", help="'default', a .safetensors or an authors' .pt")
+    p.add_argument("--format", choices=("onnx", "torchscript"), default="onnx")
+    p.add_argument("--out", required=True)
+    p.add_argument("--check", action="store_true", help="compare the export with PyTorch at N = 1, 100, 1500")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    import json
+
+    from .api import load_model
+    from .weights import default_weights_path
+
+    weights = args.weights
+    if weights == "default" and default_weights_path(args.preset) is None:
+        raise FileNotFoundError(f"no shipped weights for {args.preset!r}; pass --weights FILE")
+    model = load_model(args.preset, weights)
+    path = (export_onnx if args.format == "onnx" else export_torchscript)(model, args.out)
+    report = {"out": str(path), "format": args.format, "preset": args.preset}
+    if args.check:
+        report["check"] = {str(n): compare_export(model, path, args.format, n) for n in (1, 100, 1500)}
+    print(json.dumps(report))
+    return 0
+
+
+def run_exported(path: str | Path, fmt: str, d: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
+    if fmt == "onnx":
+        import onnxruntime as ort
+
+        sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+        out = sess.run(["enhanced"], {"descriptors": d.numpy(), "keypoints": k.numpy()})[0]
+        return torch.from_numpy(out)
+    with torch.no_grad():
+        return torch.jit.load(str(path))(d, k)
+
+
+def compare_export(model: DescPP, path, fmt: str, n: int) -> dict:
+    """Agreement of the exported graph with PyTorch at N = ``n`` (bit agreement / min cosine)."""
+    d, k = example_inputs(model, n, seed=n)
+    with torch.no_grad():
+        ref = model.set_scan_backend("auto")(d, k)
+    out = run_exported(path, fmt, d, k)
+    if model.config.binary:
+        return {"bit_agreement": float(((out >= 0) == (ref >= 0)).float().mean()),
+                "max_abs": float((out - ref).abs().max())}
+    return {"min_cosine": float((out * ref).sum(-1).min()), "max_abs": float((out - ref).abs().max())}
