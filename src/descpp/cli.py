@@ -76,5 +76,5 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
 
-if __name__ == "__main__":
+if __name__ == "__main__":  # python -m descpp.cli (used by torchrun)
     sys.exit(main())

@@ -48,7 +48,7 @@ class DescPP(nn.Module):
             descriptors, keypoints = descriptors[None], keypoints[None]
         x = self.denc(descriptors) + self.kenc(keypoints)
         x = self.layer_norm(self.dropout(x))
-        x = self.final_proj(self.attn_proj(x))
+        x = self.final_proj(self.attn_proj(x)).float()  # the output activation runs in fp32
         x = torch.tanh(x) if self.config.binary else F.normalize(x, dim=-1)
         return x[0] if squeeze else x
 

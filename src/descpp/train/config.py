@@ -32,6 +32,7 @@ class TrainConfig:
     val_sequences: int = 8
     tensorboard: bool = False
     threads: int | None = None
+    megadepth_allow_pickle: bool = False  # the published scene_info files need it; trust the source
 
     @classmethod
     def from_yaml(cls, path: str | Path, **overrides) -> "TrainConfig":

@@ -40,8 +40,8 @@ def make_dataset(cfg: TrainConfig, cache_dir: Path):
     if kind == "megadepth":
         from ..data.megadepth import MegaDepthPairs
 
-        ds = MegaDepthPairs(where, extractor=extractor, crop=cfg.crop,
-                            max_keypoints=cfg.max_keypoints, seed=cfg.seed, cache_dir=cache_dir)
+        ds = MegaDepthPairs(where, extractor=extractor, crop=cfg.crop, max_keypoints=cfg.max_keypoints,
+                            seed=cfg.seed, allow_pickle=cfg.megadepth_allow_pickle)
         return ds, len(ds)
     raise ValueError(f"--data must be 'homography:DIR' or 'megadepth:ROOT', got {cfg.data!r}")
 
@@ -169,7 +169,8 @@ class Trainer:
                 sums += torch.tensor([0.0, ap_e.sum().item(), ap_o.sum().item(), boost.sum().item()],
                                      dtype=torch.float64)
             sums[0] += loss.item()
-            (loss / denom).backward()
+            if loss.requires_grad:  # a pair whose views share no keypoint adds nothing
+                (loss / denom).backward()
         if self.world > 1:
             for p in model.parameters():
                 dist.all_reduce(p.grad)
@@ -241,9 +242,25 @@ class Trainer:
                             ap0=f"{record['ap_orig']:.3f}", boost=f"{record['boost']:.3f}")
             bar.update(1)
         bar.close()
+        if self.world > 1:
+            record["replicas_identical"] = self.replicas_identical()
+            if log is not None:
+                log.write(json.dumps({"step": self.step, "replicas_identical": record["replicas_identical"]}) + "\n")
         if log is not None:
             log.close()
         return record
+
+    def replicas_identical(self) -> bool:
+        """Whether every process holds bit-identical parameters (data-parallel sanity check)."""
+        import hashlib
+
+        digest = hashlib.sha256()
+        for v in self.model.state_dict().values():
+            digest.update(v.detach().cpu().contiguous().numpy().tobytes())
+        mine = torch.tensor(list(digest.digest()), dtype=torch.int64)
+        everyone = [torch.zeros_like(mine) for _ in range(self.world)]
+        dist.all_gather(everyone, mine)
+        return all(torch.equal(everyone[0], e) for e in everyone)
 
 
 class _Null:

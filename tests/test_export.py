@@ -1,0 +1,60 @@
+import numpy as np
+import pytest
+import torch
+
+from descpp import Enhancer, load_model
+from descpp.export import compare_export, export_onnx, export_torchscript
+
+from .conftest import random_features
+
+SIZES = (1, 17, 300, 1200)
+
+
+@pytest.fixture(scope="module")
+def orb_model():
+    torch.manual_seed(0)
+    return load_model("orb")
+
+
+@pytest.mark.slow
+def test_onnx_matches_pytorch_at_every_length(orb_model, tmp_path_factory):
+    pytest.importorskip("onnxruntime")
+    import onnx
+
+    path = export_onnx(orb_model, tmp_path_factory.mktemp("onnx") / "orb.onnx")
+    graph = onnx.load(str(path)).graph
+    assert [i.name for i in graph.input] == ["descriptors", "keypoints"]
+    assert [o.name for o in graph.output] == ["enhanced"]
+    assert graph.input[0].type.tensor_type.shape.dim[0].dim_param  # symbolic N
+    assert len(graph.node) < 5000  # the scan is not unrolled over N
+    for n in SIZES:
+        r = compare_export(orb_model, path, "onnx", n)
+        assert r["bit_agreement"] >= 0.999 and r["max_abs"] < 1e-4, (n, r)
+
+
+def test_torchscript_matches_pytorch_at_every_length(tmp_path):
+    torch.manual_seed(1)
+    for preset in ("orb", "sift"):
+        model = load_model(preset)
+        path = export_torchscript(model, tmp_path / f"{preset}.pt")
+        for n in SIZES:
+            r = compare_export(model, path, "torchscript", n)
+            if preset == "orb":
+                assert r["bit_agreement"] >= 0.999, (n, r)
+            else:
+                assert r["min_cosine"] >= 0.9999, (n, r)
+
+
+def test_bf16_agrees_with_fp32():
+    torch.manual_seed(0)
+    fp32 = Enhancer("orb", weights=None, device="cpu", dtype="fp32")
+    bf16 = Enhancer.from_model(fp32.model, dtype="bf16")
+    feats = random_features(1500)
+    a = np.unpackbits(fp32.enhance(feats)["descriptors"])
+    b = np.unpackbits(bf16.enhance(feats)["descriptors"])
+    assert (a == b).mean() >= 0.995
+    sift32 = Enhancer("sift", weights=None, device="cpu", dtype="fp32")
+    sift16 = Enhancer.from_model(sift32.model, dtype="bf16")
+    f = random_features(800, "sift")
+    cos = (sift32.enhance(f)["descriptors"] * sift16.enhance(f)["descriptors"]).sum(1)
+    assert cos.min() >= 0.999

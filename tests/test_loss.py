@@ -1,0 +1,66 @@
+import numpy as np
+import torch
+
+from descpp.data.augment import warp_points
+from descpp.train.loss import booster_terms, descriptor_distances, fast_ap, make_labels, pair_ap
+
+
+def test_fast_ap_perfect_and_reversed_rankings():
+    dist = torch.tensor([[0.1, 3.9, 3.8, 3.7, 3.6]])
+    pos = torch.tensor([[True, False, False, False, False]])
+    neg = ~pos
+    assert fast_ap(dist, pos, neg, 4.0).item() == 1.0
+    reversed_ = torch.tensor([[3.9, 0.1, 0.2, 0.3, 0.4]])
+    assert fast_ap(reversed_, pos, neg, 4.0).item() < 0.3
+
+
+def test_ignored_candidates_do_not_count():
+    dist = torch.tensor([[1.0, 0.1]])
+    pos = torch.tensor([[True, False]])
+    neg = torch.tensor([[False, False]])  # the closer candidate is in the ignore band
+    assert fast_ap(dist, pos, neg, 4.0).item() == 1.0
+
+
+def test_booster_terms():
+    ap_e, ap_o = torch.tensor([0.5, 0.9]), torch.tensor([0.75, 0.45])
+    ap_term, boost = booster_terms(ap_e, ap_o)
+    torch.testing.assert_close(ap_term, torch.tensor([0.5, 0.1]))
+    torch.testing.assert_close(boost, torch.tensor([0.5, 0.0]))
+    _, b0 = booster_terms(torch.tensor([0.0]), torch.tensor([0.5]))
+    assert torch.isfinite(b0).all()  # guarded division
+
+
+def test_binary_distances_are_hamming():
+    a = torch.tensor([[1.0, 1, -1, -1]])
+    b = torch.tensor([[1.0, 1, -1, -1], [1.0, -1, 1, -1], [-1.0, -1, 1, 1]])
+    d, m = descriptor_distances(a, b, binary=True)
+    assert d.tolist() == [[0.0, 2.0, 4.0]] and m == 4.0
+
+
+def test_labels_on_a_known_homography():
+    H = np.array([[1, 0, 5], [0, 1, -2], [0, 0, 1]], float)
+    anchors = np.array([[10, 10], [50, 50], [90, 20], [200, 200]], float)
+    cands = np.array([[15, 8], [56, 52], [57, 48], [105, 18]], float)  # 0 px, 4 px, 2 px, 10 px
+    warped = torch.from_numpy(warp_points(H, anchors)).float()
+    valid = torch.tensor([True, True, True, False])
+    lab = make_labels(warped, valid, torch.from_numpy(cands).float())
+    assert lab.anchors.tolist() == [0, 1]  # anchor 2 has no candidate within 3 px, 3 is invalid
+    assert lab.pos.tolist() == [[True, False, False, False], [False, False, True, False]]
+    # Anchor 1: candidate 1 is 4 px away (ignored), candidates 0 and 3 are >= 16 px (negative).
+    assert lab.neg.tolist()[1] == [True, False, False, True]
+
+
+def test_gradient_flows_through_the_straight_through_sign():
+    from descpp import load_model
+    from descpp.model.descpp import straight_through_sign
+
+    torch.manual_seed(0)
+    model = load_model("orb").train()
+    d, k = torch.randn(40, 256).sign(), torch.randn(40, 4)
+    e = straight_through_sign(model(d, k))
+    assert set(e.unique().tolist()) <= {-1.0, 1.0}
+    lab = make_labels(torch.rand(40, 2) * 10, torch.ones(40, dtype=torch.bool), torch.rand(40, 2) * 10)
+    ap = pair_ap(e, e.flip(0), lab, binary=True)
+    (1 - ap).mean().backward()
+    assert model.final_proj.weight.grad.abs().sum() > 0
+    assert model.denc.encoder[0].weight.grad.abs().sum() > 0

@@ -1,0 +1,72 @@
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from descpp.train.config import TrainConfig
+from descpp.train.trainer import Trainer, lr_factor
+
+
+def _cfg(photo_dir, out, **kw):
+    base = dict(preset="orb", data=f"homography:{photo_dir}", out=str(out), batch_size=2,
+                pairs_per_epoch=4, epochs=3, warmup_steps=2, crop=160, max_keypoints=96,
+                checkpoint_every=1, threads=2)
+    base.update(kw)
+    return TrainConfig.make(**base)
+
+
+def test_schedule():
+    assert lr_factor(0, 10, 100, 0.01) == pytest.approx(0.1)
+    assert lr_factor(9, 10, 100, 0.01) == pytest.approx(1.0)
+    assert lr_factor(100, 10, 100, 0.01) == pytest.approx(0.01)
+    assert 0.01 < lr_factor(55, 10, 100, 0.01) < 1
+
+
+def test_resume_continues_bit_for_bit(photo_dir, tmp_path):
+    straight = Trainer(_cfg(photo_dir, tmp_path / "a", max_steps=4))
+    straight.fit()
+    first = Trainer(_cfg(photo_dir, tmp_path / "b", max_steps=2))
+    first.fit()
+    resumed = Trainer(_cfg(photo_dir, tmp_path / "b", max_steps=4))
+    resumed.fit(resume=True)
+    assert resumed.step == 4
+    for (k, a), (_, b) in zip(straight.model.state_dict().items(), resumed.model.state_dict().items()):
+        assert torch.equal(a, b), k
+    log = [json.loads(line) for line in (tmp_path / "b" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in log] == [1, 2, 3, 4]
+    assert all(np.isfinite(r["loss"]) for r in log)
+
+
+def test_training_reduces_the_loss_on_a_fixed_batch(photo_dir, tmp_path):
+    tr = Trainer(_cfg(photo_dir, tmp_path, pairs_per_epoch=2, epochs=30, warmup_steps=1, lr=3e-3))
+    losses = []
+    for _ in range(12):
+        losses.append(tr.train_step()["loss"])
+    assert np.mean(losses[-3:]) < np.mean(losses[:3])
+
+
+def test_yaml_config_and_unknown_options(tmp_path):
+    (tmp_path / "c.yaml").write_text("preset: sift\nbatch_size: 4\n")
+    cfg = TrainConfig.from_yaml(tmp_path / "c.yaml", lr=0.01)
+    assert (cfg.preset, cfg.batch_size, cfg.lr, cfg.warmup_steps) == ("sift", 4, 0.01, 500)
+    with pytest.raises(ValueError, match="unknown training option"):
+        TrainConfig.make(learning_rate=1)
+
+
+@pytest.mark.slow
+def test_two_process_data_parallel_keeps_replicas_identical(photo_dir, tmp_path):
+    env = dict(os.environ, OMP_NUM_THREADS="1", NUMBA_NUM_THREADS="1")
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port",
+           "29517", "-m", "descpp.cli", "train", "--preset", "orb", "--data", f"homography:{photo_dir}",
+           "--out", str(tmp_path), "--batch-size", "4", "--pairs-per-epoch", "8", "--epochs", "1",
+           "--max-steps", "2", "--crop", "160", "--max-keypoints", "96", "--warmup-steps", "1",
+           "--threads", "1"]
+    res = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr[-3000:]
+    log = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    assert log[-1]["replicas_identical"] is True
+    assert [r["step"] for r in log[:-1]] == [1, 2]
