@@ -1,5 +1,6 @@
 # The run that produced src/descpp/weights/orb.safetensors (2-core CPU shared with a second run, one thread each, bf16 autocast).
-# The authors' defaults, except a shorter schedule that fits a CPU: batch 8, 50 warm-up steps.
+# The authors' defaults, except a shorter schedule that fits a CPU: batch 8, 50 warm-up steps,
+# and fresh random views every epoch.
 preset: orb
 lr: 0.001
 weight_decay: 0.01
@@ -13,5 +14,6 @@ crop: 512
 max_keypoints: 2048
 bf16: true
 checkpoint_every: 10
+resample: true          # new random views every epoch (a fixed pool is memorised)
 val_sequences: 8
 threads: 1

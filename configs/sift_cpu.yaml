@@ -1,17 +1,19 @@
 # The run that produced src/descpp/weights/sift.safetensors (2-core CPU shared with a second run, one thread each, bf16 autocast).
-# The authors' defaults, except a shorter schedule that fits a CPU: batch 8, 50 warm-up steps.
+# The authors' defaults, except a shorter schedule that fits a CPU: batch 8, 50 warm-up steps,
+# and fresh random views every epoch.
 preset: sift
 lr: 0.001
 weight_decay: 0.01
 warmup_steps: 50
 min_lr_ratio: 0.01
 batch_size: 8
-epochs: 6
+epochs: 10
 pairs_per_epoch: 400
 seed: 42
 crop: 512
 max_keypoints: 2048
 bf16: true
 checkpoint_every: 10
+resample: true          # new random views every epoch (a fixed pool is memorised)
 val_sequences: 8
 threads: 1

@@ -62,9 +62,11 @@ def _registrars():
     from .demo import register as demo
     from .eval.cli import register as evaluation
     from .export import register as export
+    from .slam.cli import register_eval as slam
+    from .slam.vocabulary import register as vocab
     from .train.cli import register as train
 
-    return [demo, evaluation, train, bench, export]
+    return [demo, evaluation, train, bench, export, slam, vocab]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -30,6 +30,9 @@ def register(sub):
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--max-side", type=int, default=640)
     s.set_defaults(func=run_synth)
+    from ..slam.cli import register as synth_stereo
+
+    synth_stereo(dsub)
 
     m = sub.add_parser("match", help="match two images and draw the matches")
     m.add_argument("image1")

@@ -1,0 +1,60 @@
+"""``descpp data synth-stereo`` and ``descpp slam eval``."""
+from __future__ import annotations
+
+
+def register(sub):
+    from .synth import SCENES
+
+    p = sub.add_parser("synth-stereo", help="render a rectified stereo sequence with exact ground truth")
+    p.add_argument("--images", required=True, help="folder of photos used as textures")
+    p.add_argument("--out", required=True)
+    p.add_argument("--scene", choices=SCENES, default="corridor")
+    p.add_argument("--frames", type=int, default=150)
+    p.add_argument("--illumination", type=float, default=0.0, help="strength of lighting changes over time (0-1)")
+    p.add_argument("--low-texture", action="store_true", help="a corridor stretch with nearly flat walls")
+    p.add_argument("--noise", type=float, default=1.0, help="sensor noise (grey levels)")
+    p.add_argument("--motion-blur", action="store_true")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=run_synth)
+
+
+def run_synth(args) -> int:
+    from .synth import synthesize_stereo
+
+    out = synthesize_stereo(args.images, args.out, args.scene, args.frames, illumination=args.illumination,
+                            low_texture=args.low_texture, noise=args.noise, motion_blur=args.motion_blur,
+                            seed=args.seed)
+    print(f"wrote {args.frames} stereo frames to {out} (KITTI layout)")
+    return 0
+
+
+def register_eval(sub):
+    s = sub.add_parser("slam", help="stereo VO evaluation")
+    ssub = s.add_subparsers(dest="slam_command", required=True)
+    e = ssub.add_parser("eval", help="ATE RMSE and TMP of raw vs enhanced ORB in the stereo VO")
+    e.add_argument("--sequence", action="append", required=True, help="EuRoC or KITTI-layout folder; repeatable")
+    e.add_argument("--method", action="append", required=True, help="orb | orb+descpp[:WEIGHTS]; repeatable")
+    e.add_argument("--runs", type=int, default=5, help="runs per method (seeded sensor noise)")
+    e.add_argument("--noise", type=float, default=2.0, help="grey-level sensor noise that varies with the seed")
+    e.add_argument("--n-features", type=int, default=1000)
+    e.add_argument("--max-frames", type=int, default=None)
+    e.add_argument("--json", default=None)
+    e.add_argument("--plot", default=None, help="trajectories and TMP over time (PNG)")
+    e.add_argument("--tum-dir", default=None, help="write each run's trajectory in TUM format here")
+    e.set_defaults(func=run_eval)
+
+
+def run_eval(args) -> int:
+    import json
+    from pathlib import Path
+
+    from .evaluate import evaluate_sequences, plot_runs, summary_table
+
+    res = evaluate_sequences(args.sequence, args.method, runs=args.runs, noise=args.noise,
+                             n_features=args.n_features, max_frames=args.max_frames, tum_dir=args.tum_dir)
+    print(summary_table(res))
+    if args.json:
+        Path(args.json).write_text(json.dumps({k: v for k, v in res.items() if k != "_traj"}, indent=2))
+    if args.plot:
+        plot_runs(res, args.plot)
+    return 0

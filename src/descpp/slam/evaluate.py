@@ -1,0 +1,108 @@
+"""Repeated VO runs per method and sequence: ATE RMSE, TMP, tracked fraction, stage timings."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .datasets import load_sequence, write_tum
+from .trajectory import ate_rmse
+from .vo import VOConfig, run_sequence
+
+
+def evaluate_sequences(sequences, methods, runs: int = 5, noise: float = 2.0, n_features: int = 1000,
+                       max_frames: int | None = None, tum_dir=None, progress: bool = True) -> dict:
+    from tqdm import tqdm
+
+    from ..methods import parse_method
+
+    out: dict = {"runs": runs, "noise": noise, "sequences": {}, "_traj": {}}
+    config = VOConfig(n_features=n_features)
+    jobs = [(s, m, r) for s in sequences for m in methods for r in range(runs)]
+    enhancers = {}
+    for m in methods:
+        method = parse_method(m)
+        if method.preset != "orb":
+            raise ValueError(f"the VO runs on ORB; {m!r} is not an ORB method")
+        enhancers[m] = method.build()[1]
+    loaded = {s: load_sequence(s) for s in sequences}
+    for s, m, r in tqdm(jobs, desc="slam eval", disable=not progress):
+        seq = loaded[s]
+        if seq.gt_poses is None:
+            raise ValueError(f"{s} has no ground-truth poses")
+        res = run_sequence(seq, enhancers[m], config, seed=r, noise=noise, max_frames=max_frames)
+        est = np.stack([f.T_wc for f in res])
+        gt = seq.gt_poses[:len(res)]
+        gt = np.linalg.inv(gt[0]) @ gt
+        tracked = np.array([f.state != "lost" for f in res])
+        entry = out["sequences"].setdefault(seq.name, {"frames": len(res), "methods": {}})
+        rec = entry["methods"].setdefault(m, {"ate_rmse": [], "tmp_mean_runs": [], "tracked_fraction_runs": [],
+                                               "times_ms": {}})
+        rec["ate_rmse"].append(ate_rmse(est, gt))
+        rec["tmp_mean_runs"].append(float(np.mean([f.tmp for f in res[1:]])))
+        rec["tracked_fraction_runs"].append(float(tracked.mean()))
+        for k in res[-1].times:
+            rec["times_ms"].setdefault(k, []).append(1e3 * float(np.mean([f.times.get(k, 0.0) for f in res[1:]])))
+        out["_traj"].setdefault((seq.name, m), []).append((est, gt, [f.tmp for f in res]))
+        if tum_dir:
+            Path(tum_dir).mkdir(parents=True, exist_ok=True)
+            write_tum(Path(tum_dir) / f"{seq.name}_{m.replace(':', '_').replace('/', '_')}_run{r}.txt",
+                      seq.timestamps[:len(res)], est)
+    for entry in out["sequences"].values():
+        for rec in entry["methods"].values():
+            a = np.array(rec["ate_rmse"])
+            rec.update(ate_mean=float(a.mean()), ate_std=float(a.std()),
+                       tmp_mean=float(np.mean(rec["tmp_mean_runs"])), tmp_std=float(np.std(rec["tmp_mean_runs"])),
+                       tracked_fraction=float(np.mean(rec["tracked_fraction_runs"])),
+                       time_per_frame_ms={k: float(np.median(v)) for k, v in rec["times_ms"].items()})
+    # Flat view per method, pooled over sequences, as the issue's schema asks.
+    out["methods"] = {}
+    for m in methods:
+        recs = [e["methods"][m] for e in out["sequences"].values() if m in e["methods"]]
+        out["methods"][m] = {"ate_rmse": [x for r in recs for x in r["ate_rmse"]],
+                             "tmp_mean": float(np.mean([r["tmp_mean"] for r in recs])),
+                             "tracked_fraction": float(np.mean([r["tracked_fraction"] for r in recs]))}
+    return out
+
+
+def summary_table(res: dict) -> str:
+    lines = ["| sequence | method | ATE RMSE [m] mean ± std | TMP mean ± std | tracked | ms/frame (extract / enhance / stereo / track / BA) |",
+             "|---|---|---|---|---|---|"]
+    for name, entry in res["sequences"].items():
+        for m, r in entry["methods"].items():
+            t = r["time_per_frame_ms"]
+            times = " / ".join(f"{t.get(k, 0):.0f}" for k in ("extract", "enhance", "stereo", "track", "local_ba"))
+            lines.append(f"| {name} | {m} | {r['ate_mean']:.4f} ± {r['ate_std']:.4f} | "
+                         f"{r['tmp_mean']:.1f} ± {r['tmp_std']:.1f} | {100 * r['tracked_fraction']:.0f} % | {times} |")
+    return "\n".join(lines)
+
+
+def plot_runs(res: dict, out):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(res["sequences"])
+    fig, axes = plt.subplots(2, len(names), figsize=(5 * len(names), 8), squeeze=False)
+    for col, name in enumerate(names):
+        ax_t, ax_m = axes[0, col], axes[1, col]
+        gt_drawn = False
+        for (seq, m), runs in res["_traj"].items():
+            if seq != name:
+                continue
+            est, gt, tmp = runs[0]
+            if not gt_drawn:
+                ax_t.plot(gt[:, 0, 3], gt[:, 2, 3], "k--", label="ground truth")
+                gt_drawn = True
+            ax_t.plot(est[:, 0, 3], est[:, 2, 3], label=m)
+            ax_m.plot(tmp, label=m)
+        ax_t.set_title(f"{name}: trajectory (x-z, run 0)")
+        ax_t.axis("equal")
+        ax_t.legend(fontsize=7)
+        ax_m.set_title("tracked map points (TMP)")
+        ax_m.set_xlabel("frame")
+        ax_m.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
