@@ -137,14 +137,15 @@ def load_euroc(root: str | Path) -> StereoSequence:
                 if line and not line.startswith("#")]
         stamps = np.array([int(r[0]) for r in rows], np.int64)
         files = [mav / c / "data" / r[1].strip() for r in rows]
-        cams.append((K, np.array(s["distortion_coefficients"], np.float64), T_BS,
+        cams.append((K, np.array(s["distortion_coefficients"], np.float64).reshape(1, -1), T_BS,
                      tuple(s["resolution"]), stamps, files))
     (K0, D0, T0, size, st0, f0), (K1, D1, T1, _, st1, f1) = cams
     common = np.intersect1d(st0, st1)
     left = [f0[i] for i in np.searchsorted(st0, common)]
     right = [f1[i] for i in np.searchsorted(st1, common)]
     T_10 = np.linalg.inv(T1) @ T0                       # cam0 -> cam1
-    R1, R2, P1, P2, _, _, _ = cv2.stereoRectify(K0, D0, K1, D1, size, T_10[:3, :3], T_10[:3, 3],
+    R1, R2, P1, P2, _, _, _ = cv2.stereoRectify(K0, D0, K1, D1, size, T_10[:3, :3],
+                                                T_10[:3, 3].reshape(3, 1).copy(),
                                                 flags=cv2.CALIB_ZERO_DISPARITY, alpha=0)
     maps = (*cv2.initUndistortRectifyMap(K0, D0, R1, P1, size, cv2.CV_32FC1),
             *cv2.initUndistortRectifyMap(K1, D1, R2, P2, size, cv2.CV_32FC1))
