@@ -64,3 +64,10 @@ def test_unknown_options_are_errors():
         get_config("orb", block="lstm")
     with pytest.raises(TypeError, match="unknown model option"):
         get_config("orb", width=3)
+
+
+def test_zero_keypoints_through_the_module():
+    m = load_model("orb")
+    out = m(torch.zeros(0, 256), torch.zeros(0, 4))
+    assert out.shape == (0, 256)
+    assert m(torch.zeros(2, 0, 256), torch.zeros(2, 0, 4)).shape == (2, 0, 256)

@@ -46,6 +46,9 @@ class DescPP(nn.Module):
         squeeze = descriptors.dim() == 2
         if squeeze:
             descriptors, keypoints = descriptors[None], keypoints[None]
+        if descriptors.shape[1] == 0 and not torch.compiler.is_compiling():  # no keypoints
+            out = descriptors.new_zeros(descriptors.shape, dtype=torch.float32)
+            return out[0] if squeeze else out
         x = self.denc(descriptors) + self.kenc(keypoints)
         x = self.layer_norm(self.dropout(x))
         x = self.final_proj(self.attn_proj(x)).float()  # the output activation runs in fp32

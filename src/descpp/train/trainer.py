@@ -141,6 +141,7 @@ class Trainer:
     def train_step(self) -> dict:
         cfg, model = self.cfg, self.model
         pairs = [_views(self.get_pair(i, self.step), model.config) for i in self.pair_indices(self.step)]
+        pairs = [p for p in pairs if len(p[2].anchors) + len(p[3].anchors) > 0]  # views sharing no keypoint
         n_anchor = torch.tensor([float(sum(len(p[2].anchors) + len(p[3].anchors) for p in pairs))])
         if self.world > 1:
             dist.all_reduce(n_anchor)
