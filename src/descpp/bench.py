@@ -7,7 +7,6 @@ run); and the whole front-end cost per frame (extract + enhance + match).
 """
 from __future__ import annotations
 
-import json
 import platform
 import statistics
 import time
@@ -246,14 +245,7 @@ def run(args) -> int:
     res = run_benchmark(args.preset, blocks, sizes, tuple(args.dtype or ("fp32",)), args.repeats,
                         args.warmup, args.device, () if args.no_pipeline else (1000, 2000))
     table = markdown_table(res)
-    if args.json == "-":
-        print(json.dumps(res, indent=2))
-    else:
-        print(table)
-        if args.json:
-            Path(args.json).write_text(json.dumps(res, indent=2))
-    if args.markdown:
-        Path(args.markdown).write_text(table + "\n")
-    if args.plot:
-        plot(res, args.plot)
+    from .cli import emit_results
+
+    emit_results(res, table, args.json, args.markdown, plot, args.plot)
     return 0

@@ -7,7 +7,6 @@ import sys
 
 
 def _info(args) -> int:
-    import numba  # noqa: F401  (reported below)
     import torch
 
     from . import __version__
@@ -44,6 +43,23 @@ def _info(args) -> int:
             shipped = "shipped weights" if info["shipped_weights"][name] else "no shipped weights"
             print(f"  {name:10s} D={p['descriptor_dim']:<4d} {counts}; {shipped}")
     return 0
+
+
+def emit_results(results: dict, table: str, json_out: str | None, markdown_out: str | None,
+                 plot=None, plot_out: str | None = None):
+    """Print the table (or the JSON with ``--json -``) and write the requested files."""
+    from pathlib import Path
+
+    if json_out == "-":
+        print(json.dumps(results, indent=2))
+    else:
+        print(table)
+        if json_out:
+            Path(json_out).write_text(json.dumps(results, indent=2))
+    if markdown_out:
+        Path(markdown_out).write_text(table + "\n")
+    if plot_out:
+        plot(results, plot_out)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -64,16 +64,9 @@ def run_hpatches(args) -> int:
     cache = None if args.no_cache else (args.cache or Path(args.root) / ".descpp_cache")
     results = evaluate(args.root, methods, cache_dir=cache, max_sequences=args.max_sequences)
     table = markdown_table(results)
-    if args.json == "-":
-        print(json.dumps(results, indent=2))
-    else:
-        print(table)
-        if args.json:
-            Path(args.json).write_text(json.dumps(results, indent=2))
-    if args.markdown:
-        Path(args.markdown).write_text(table + "\n")
-    if args.plot:
-        plot_mma(results, args.plot)
+    from ..cli import emit_results
+
+    emit_results(results, table, args.json, args.markdown, plot_mma, args.plot)
     return 0
 
 

@@ -6,7 +6,6 @@ Every block maps (B, N, D) -> (B, N, D) and is wrapped by :class:`ContextLayer`
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from .encoders import mlp
