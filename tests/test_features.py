@@ -103,5 +103,29 @@ def test_sift_keypoints_are_in_the_opencv_pixel_convention():
 def test_unknown_and_unavailable_extractors():
     with pytest.raises(ValueError, match="unknown extractor"):
         get_extractor("brisk")
-    with pytest.raises(ValueError, match="load them"):
+    with pytest.raises(ValueError, match="precomputed"):
         get_extractor("superpoint")
+
+
+def test_precomputed_superpoint_features_from_hloc_h5_and_npz(tmp_path, synth_hpatches):
+    h5py = pytest.importorskip("h5py")
+    from descpp import Enhancer
+    from descpp.features.external import PrecomputedFeatures, load_features
+
+    rng = np.random.default_rng(0)
+    kp = rng.random((40, 2)).astype(np.float32) * 300
+    desc = rng.standard_normal((40, 256)).astype(np.float32)
+    with h5py.File(tmp_path / "features.h5", "w") as f:
+        g = f.create_group("v_astronaut/1.ppm")
+        g["keypoints"], g["descriptors"], g["scores"] = kp + 0.5, desc.T, np.ones(40, np.float32)
+        g["image_size"] = np.array([320, 240])
+    feats = PrecomputedFeatures(tmp_path / "features.h5", synth_hpatches)(synth_hpatches / "v_astronaut" / "1.ppm")
+    np.testing.assert_allclose(feats["keypoints"], kp, atol=1e-5)
+    assert feats["descriptors"].shape == (40, 256)
+    out = Enhancer("superpoint", weights=None, device="cpu").enhance(feats)
+    assert out["descriptors"].shape == (40, 256)
+    np.savez(tmp_path / "one.npz", keypoints=kp, descriptors=desc[:, :128], scores=np.ones(40), image_size=[320, 240])
+    assert load_features(tmp_path / "one.npz")["descriptors"].shape == (40, 128)
+    np.savez(tmp_path / "bad.npz", keypoints=kp, descriptors=desc[:10], image_size=[320, 240])
+    with pytest.raises(ValueError, match="40 keypoints"):
+        load_features(tmp_path / "bad.npz")

@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from .features import get_extractor
@@ -18,6 +18,7 @@ class Method:
     weights: str | None = None      # None: raw; "default" or a path
     enhancer: object | None = None  # an already built Enhancer (e.g. the model being trained)
     n_features: int | None = None
+    options: dict = field(default_factory=dict)  # extra extractor options (precomputed features)
 
     @property
     def enhanced(self) -> bool:
@@ -31,6 +32,8 @@ class Method:
         """Folder name for cached features; None when the features must not be cached."""
         if self.enhancer is not None:
             return None
+        if self.options:
+            return None  # precomputed features are read, not cached
         key = f"{self.extractor_name}-n{self.n_features}"
         if self.weights is None:
             return key
@@ -48,7 +51,7 @@ class Method:
         """``(extractor, enhancer or None)``."""
         opts = {} if self.n_features is None else (
             {"n_features": self.n_features} if self.preset == "orb" else {"max_features": self.n_features})
-        extractor = get_extractor(self.extractor_name, **opts)
+        extractor = get_extractor(self.extractor_name, **opts, **self.options)
         enhancer = self.enhancer
         if enhancer is None and self.weights is not None:
             from .api import Enhancer

@@ -20,6 +20,8 @@ def register(sub):
     h.add_argument("--plot", default=None, help="write the three-panel MMA plot (PNG)")
     h.add_argument("--markdown", default=None, help="write the markdown table here")
     h.add_argument("--max-sequences", type=int, default=None)
+    h.add_argument("--features", default=None,
+                   help="precomputed SuperPoint/ALIKE features: hloc .h5 or a folder of .npz (see docs)")
     h.set_defaults(func=run_hpatches)
 
     d = sub.add_parser("data", help="datasets")
@@ -61,6 +63,10 @@ def run_hpatches(args) -> int:
     for m in methods:
         if m.n_features is None and m.preset == "orb":
             m.n_features = 3000
+        if m.extractor_name in ("superpoint", "alike"):
+            if not args.features:
+                raise ValueError(f"method {m.name!r} needs --features (precomputed features)")
+            m.options = {"features": args.features, "root": args.root}
     cache = None if args.no_cache else (args.cache or Path(args.root) / ".descpp_cache")
     results = evaluate(args.root, methods, cache_dir=cache, max_sequences=args.max_sequences)
     table = markdown_table(results)

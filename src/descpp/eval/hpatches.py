@@ -80,7 +80,8 @@ def evaluate(root: str | Path, methods: list[Method], cache_dir: str | Path | No
         bar = tqdm(seqs, desc=method.name, disable=not progress, leave=False)
         for seq in bar:
             def compute(k):
-                feats = extractor(read_image(seq.images[k - 1]))
+                path = seq.images[k - 1]
+                feats = extractor(path) if getattr(extractor, "takes_path", False) else extractor(read_image(path))
                 return enhancer.enhance(feats) if enhancer is not None else feats
             feats = [cache.get(key, seq.name, k, lambda k=k: compute(k)) for k in range(1, 7)]
             n_feats.extend(len(f["keypoints"]) for f in feats)

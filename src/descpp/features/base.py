@@ -51,8 +51,12 @@ def get_extractor(name: str, **options) -> Extractor:
 
         return OpenCVSIFT(**options)
     if name in ("superpoint", "alike"):
+        if "features" in options and "root" in options:
+            from .external import PrecomputedFeatures
+
+            return PrecomputedFeatures(options["features"], options["root"])
         raise ValueError(f"{name} features cannot be computed here (no weights can be downloaded): "
-                         "load them with descpp.features.external.load_features")
+                         "pass precomputed ones (--features FILE.h5|DIR, see descpp.features.external)")
     raise ValueError(f"unknown extractor {name!r}; choose from {sorted(EXTRACTORS)}")
 
 

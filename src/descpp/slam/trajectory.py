@@ -23,7 +23,7 @@ def ate_rmse(estimate: np.ndarray, reference: np.ndarray, use_evo: bool | None =
     """ATE RMSE (metres) of camera positions after SE(3) alignment; (N, 4, 4) camera-to-world poses."""
     if use_evo is None:
         try:
-            import evo  # noqa: F401
+            import evo  # noqa: F401  (only whether it imports)
 
             use_evo = True
         except ImportError:
