@@ -9,11 +9,13 @@ appends the results to src/descpp/weights/MODEL_CARD.md.
 from __future__ import annotations
 
 import json
-import platform
 import shutil
 import sys
+
+import torch
 from pathlib import Path
 
+from descpp.bench import device_description
 from descpp.data.hpatches import synthesize
 from descpp.data.images import write_skimage_photos
 from descpp.eval.hpatches import evaluate
@@ -46,6 +48,7 @@ if not root.is_dir():
     synthesize(write_skimage_photos(bench / "photos")[0].parent, root, seed=0)
 ext = {"orb": "orb", "sift": "sift"}[preset]
 methods = [parse_method(ext), parse_method(f"{ext}+descpp:{target}")]
+methods[1].name = f"{ext}+descpp (these weights)"
 if preset == "orb":
     for m in methods:
         m.n_features = 3000
@@ -67,7 +70,7 @@ text += f"""
   changes, new random views every epoch; {ext} features ({'ORB-SLAM2-style, 1000 per view' if ext == 'orb' else 'pycolmap, authors options'}).
 - Command: `bash scripts/train_shipped.sh {preset} {run}` (config `configs/{preset}_cpu.yaml`).
 - Steps: {last['step']} optimiser steps of 8 pairs (AdamW 1e-3, 50 warm-up steps, cosine to 1 %, bf16 autocast).
-- Machine: {platform.processor() or platform.machine()}, 2-core VM shared with a second training run
+- Machine: {device_description(torch.device('cpu'))}, 2-core VM shared with a second training run
   (one thread each); wall time about {wall / 60:.0f} min.
 - Final training terms (mean of the last 20 steps): loss {mean['loss']:.3f}, AP enhanced {mean['ap']:.3f},
   AP raw {mean['ap_orig']:.3f}, booster {mean['boost']:.3f}.
