@@ -36,3 +36,17 @@ def test_pickled_objects_are_refused(tmp_path):
     torch.save({"x": argparse.Namespace(payload=1)}, tmp_path / "evil.pt")
     with pytest.raises(CheckpointError, match="not a loadable"):
         load_model("orb", weights=tmp_path / "evil.pt")
+
+
+def test_shipped_weights_load_by_name():
+    from descpp import Enhancer
+    from descpp.weights import default_weights_path
+
+    for preset in ("orb", "sift"):
+        if default_weights_path(preset) is None:
+            continue
+        m = load_model(preset, weights="default")
+        assert m.config.preset == preset and not m.training
+        enh = Enhancer(preset, device="cpu")
+        assert enh.trained
+        torch.testing.assert_close(enh.model.final_proj.weight, m.final_proj.weight)
