@@ -7,7 +7,7 @@ weight_decay: 0.01
 warmup_steps: 50
 min_lr_ratio: 0.01
 batch_size: 8
-epochs: 3
+epochs: 6
 pairs_per_epoch: 400
 seed: 42
 crop: 512

@@ -46,6 +46,24 @@ def synth_hpatches(photo_dir, tmp_path_factory):
     return out
 
 
+def random_model(preset="orb", seed=0, **overrides):
+    """A network with PyTorch's default (random) init in every Linear.
+
+    Untrained models built by descpp start at the identity (see ``DescPP.reset_to_identity``),
+    under which ordering, export and dtype tests would pass trivially.
+    """
+    import torch
+
+    from descpp import load_model
+
+    torch.manual_seed(seed)
+    model = load_model(preset, **overrides)
+    for m in model.modules():
+        if isinstance(m, torch.nn.Linear):
+            m.reset_parameters()
+    return model
+
+
 def random_features(n, preset="orb", size=(640, 480), seed=0):
     rng = np.random.default_rng(seed)
     feats = {

@@ -7,13 +7,12 @@ from descpp import Enhancer
 from descpp.binary import pack_bits, unpack_bits
 from descpp.features import features_from_cv2, features_to_cv2
 
-from .conftest import random_features
+from .conftest import random_features, random_model
 
 
 @pytest.fixture(scope="module")
 def orb_enhancer():
-    torch.manual_seed(0)
-    return Enhancer("orb", weights=None, device="cpu")
+    return Enhancer.from_model(random_model("orb"), device="cpu")
 
 
 def test_packing_matches_opencv_hamming():
@@ -79,7 +78,8 @@ def test_torch_in_torch_out(orb_enhancer):
 
 
 def test_float_output_is_unit_norm_and_same_dtype():
-    out = Enhancer("sift", weights=None, device="cpu").enhance(random_features(64, "sift"))
+    sift = Enhancer.from_model(random_model("sift"), device="cpu")
+    out = sift.enhance(random_features(64, "sift"))
     assert out["descriptors"].dtype == np.float32
     np.testing.assert_allclose(np.linalg.norm(out["descriptors"], axis=1), 1, atol=1e-5)
 

@@ -5,15 +5,14 @@ import torch
 from descpp import Enhancer, load_model
 from descpp.export import compare_export, export_onnx, export_torchscript
 
-from .conftest import random_features
+from .conftest import random_features, random_model
 
 SIZES = (1, 17, 300, 1200)
 
 
 @pytest.fixture(scope="module")
 def orb_model():
-    torch.manual_seed(0)
-    return load_model("orb")
+    return random_model("orb")
 
 
 @pytest.mark.slow
@@ -33,9 +32,8 @@ def test_onnx_matches_pytorch_at_every_length(orb_model, tmp_path_factory):
 
 
 def test_torchscript_matches_pytorch_at_every_length(tmp_path):
-    torch.manual_seed(1)
     for preset in ("orb", "sift"):
-        model = load_model(preset)
+        model = random_model(preset, seed=1)
         path = export_torchscript(model, tmp_path / f"{preset}.pt")
         for n in SIZES:
             r = compare_export(model, path, "torchscript", n)
@@ -46,14 +44,13 @@ def test_torchscript_matches_pytorch_at_every_length(tmp_path):
 
 
 def test_bf16_agrees_with_fp32():
-    torch.manual_seed(0)
-    fp32 = Enhancer("orb", weights=None, device="cpu", dtype="fp32")
+    fp32 = Enhancer.from_model(random_model("orb"), device="cpu", dtype="fp32")
     bf16 = Enhancer.from_model(fp32.model, dtype="bf16")
     feats = random_features(1500)
     a = np.unpackbits(fp32.enhance(feats)["descriptors"])
     b = np.unpackbits(bf16.enhance(feats)["descriptors"])
     assert (a == b).mean() >= 0.995
-    sift32 = Enhancer("sift", weights=None, device="cpu", dtype="fp32")
+    sift32 = Enhancer.from_model(random_model("sift"), device="cpu", dtype="fp32")
     sift16 = Enhancer.from_model(sift32.model, dtype="bf16")
     f = random_features(800, "sift")
     cos = (sift32.enhance(f)["descriptors"] * sift16.enhance(f)["descriptors"]).sum(1)

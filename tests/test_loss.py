@@ -4,6 +4,8 @@ import torch
 from descpp.data.augment import warp_points
 from descpp.train.loss import booster_terms, descriptor_distances, fast_ap, make_labels, pair_ap
 
+from .conftest import random_model
+
 
 def test_fast_ap_perfect_and_reversed_rankings():
     dist = torch.tensor([[0.1, 3.9, 3.8, 3.7, 3.6]])
@@ -51,11 +53,9 @@ def test_labels_on_a_known_homography():
 
 
 def test_gradient_flows_through_the_straight_through_sign():
-    from descpp import load_model
     from descpp.model.descpp import straight_through_sign
 
-    torch.manual_seed(0)
-    model = load_model("orb").train()
+    model = random_model("orb").train()
     d, k = torch.randn(40, 256).sign(), torch.randn(40, 4)
     e = straight_through_sign(model(d, k))
     assert set(e.unique().tolist()) <= {-1.0, 1.0}

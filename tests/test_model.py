@@ -5,6 +5,8 @@ from descpp import get_config, load_model
 from descpp.config import BLOCKS
 from descpp.model.descpp import straight_through_sign
 
+from .conftest import random_model
+
 
 def n_params(m):
     return sum(p.numel() for p in m.parameters())
@@ -26,15 +28,26 @@ def test_ablation_blocks_fit_the_orb_budget(block):
 
 
 def test_outputs_binary_and_float_and_batching():
-    torch.manual_seed(0)
-    orb = load_model("orb")
+    orb = random_model("orb")
     d, k = torch.randn(2, 30, 256).sign(), torch.randn(2, 30, 4)
     out = orb(d, k)
     assert out.shape == (2, 30, 256) and out.abs().max() < 1
     torch.testing.assert_close(orb(d[1], k[1]), out[1], atol=1e-5, rtol=1e-5)
-    sp = load_model("superpoint")
+    sp = random_model("superpoint")
     f = sp(torch.randn(40, 256), torch.randn(40, 3))
     torch.testing.assert_close(f.norm(dim=-1), torch.ones(40))
+
+
+@pytest.mark.parametrize("block", BLOCKS)
+def test_untrained_network_starts_at_the_raw_descriptors(block):
+    torch.manual_seed(0)
+    orb = load_model("orb", block=block)
+    d, k = torch.randn(60, 256).sign(), torch.randn(60, 4)
+    assert torch.equal(straight_through_sign(orb(d, k)), d)
+    sift = load_model("sift", block=block)
+    x = torch.nn.functional.normalize(torch.rand(60, 128), dim=-1)
+    centred = torch.nn.functional.normalize(x - x.mean(-1, keepdim=True), dim=-1)
+    torch.testing.assert_close(sift(x, torch.randn(60, 4)), centred, atol=1e-5, rtol=1e-5)
 
 
 def test_straight_through_sign_forward_and_gradient():
@@ -48,8 +61,7 @@ def test_straight_through_sign_forward_and_gradient():
 
 
 def test_scan_backends_give_the_same_network_output():
-    torch.manual_seed(0)
-    m = load_model("orb")
+    m = random_model("orb")
     d, k = torch.randn(77, 256).sign(), torch.randn(77, 4)
     with torch.no_grad():
         outs = [m.set_scan_backend(b)(d, k) for b in ("reference", "torch", "numba")]

@@ -3,10 +3,11 @@ import torch
 
 from descpp import CheckpointError, load_model, save_weights
 
+from .conftest import random_model
+
 
 def test_safetensors_round_trip_keeps_config(tmp_path):
-    torch.manual_seed(0)
-    m = load_model("orb", block="aft")
+    m = random_model("orb", block="aft")
     save_weights(m, tmp_path / "w.safetensors")
     back = load_model("orb", weights=tmp_path / "w.safetensors")
     assert back.config.block == "aft" and back.config.num_layers == m.config.num_layers

@@ -41,6 +41,35 @@ class DescPP(nn.Module):
             for _ in range(config.num_layers)
         ])
         self.final_proj = nn.Linear(d, d)
+        self.reset_to_identity()
+
+    @torch.no_grad()
+    def reset_to_identity(self) -> None:
+        """Start training from the raw descriptors (the init of every model built here).
+
+        Every residual branch's last layer (descriptor MLP, geometry MLP, AFT and Mamba output
+        projections, FFNs) starts at zero and ``final_proj`` at the identity, so the untrained
+        output is ``tanh(LayerNorm(x))``: the input's bits for binary presets, and
+        ``normalize(x - mean(x))`` for float ones. The booster loss then starts at 0, whereas a
+        random projection of the input (PyTorch's default init) starts far below the raw
+        descriptors and takes a long training run to climb back.
+        """
+        def zero(linear: nn.Linear) -> None:
+            linear.weight.zero_()
+            if linear.bias is not None:
+                linear.bias.zero_()
+
+        zero(self.denc.encoder[-1])
+        zero(self.kenc.mlp[-1])
+        for layer in self.attn_proj.layers:
+            mixer = getattr(layer, layer.mixer_name)
+            for m in mixer.modules():  # AFT ``proj``, Mamba and attention ``out_proj``
+                for name in ("proj", "out_proj"):
+                    if isinstance(getattr(m, name, None), nn.Linear):
+                        zero(getattr(m, name))
+            zero(layer.ffn.mlp[-1])
+        self.final_proj.weight.copy_(torch.eye(self.final_proj.in_features))
+        self.final_proj.bias.zero_()
 
     def forward(self, descriptors: torch.Tensor, keypoints: torch.Tensor) -> torch.Tensor:
         squeeze = descriptors.dim() == 2
