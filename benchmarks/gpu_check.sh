@@ -12,7 +12,7 @@ from descpp.ops.scan import available_backends
 res = {"cuda": torch.cuda.is_available(), "backends": available_backends()}
 for preset in ("orb", "sift"):
     torch.manual_seed(0)
-    m = load_model(preset)
+    m = load_model(preset, weights="default")  # trained weights: an untrained net is the identity
     d = torch.randn(2000, m.config.descriptor_dim)
     d = d.sign() if m.config.binary else torch.nn.functional.normalize(d, dim=-1)
     k = torch.randn(2000, len(m.config.geometry)) * 0.5

@@ -1,4 +1,4 @@
-# The run that produced src/descpp/weights/orb.safetensors (2-core CPU shared with a second run, one thread each, bf16 autocast).
+# The run that produced src/descpp/weights/orb.safetensors (2-core CPU, two threads, fp32).
 # The authors' defaults, except a shorter schedule that fits a CPU: batch 8, 50 warm-up steps,
 # and fresh random views every epoch.
 preset: orb
@@ -7,13 +7,13 @@ weight_decay: 0.01
 warmup_steps: 50
 min_lr_ratio: 0.01
 batch_size: 8
-epochs: 6
+epochs: 9
 pairs_per_epoch: 400
 seed: 42
 crop: 512
 max_keypoints: 2048
-bf16: true
+bf16: false          # bf16 autocast only pays on CPUs with AMX/AVX512-BF16 (this one has neither)
 checkpoint_every: 10
 resample: true          # new random views every epoch (a fixed pool is memorised)
 val_sequences: 8
-threads: 1
+threads: 2
