@@ -1,4 +1,4 @@
-# The run that produced src/descpp/weights/sift.safetensors (2-core CPU shared with a second run, one thread each, bf16 autocast).
+# The run that produced src/descpp/weights/sift.safetensors (2-core CPU shared with the ORB run, one thread, fp32).
 # The authors' defaults, except a shorter schedule that fits a CPU: batch 8, 50 warm-up steps,
 # and fresh random views every epoch.
 preset: sift
@@ -12,7 +12,7 @@ pairs_per_epoch: 400
 seed: 42
 crop: 512
 max_keypoints: 2048
-bf16: true
+bf16: false          # bf16 autocast only pays on CPUs with AMX/AVX512-BF16 (this one has neither)
 checkpoint_every: 10
 resample: true          # new random views every epoch (a fixed pool is memorised)
 val_sequences: 8

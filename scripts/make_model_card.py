@@ -13,6 +13,7 @@ import shutil
 import sys
 
 import torch
+import yaml
 from pathlib import Path
 
 from descpp.bench import device_description
@@ -43,6 +44,10 @@ for r in train_records:
     prev = r["elapsed_s"]
 wall += prev
 
+cfg = yaml.safe_load((Path(__file__).resolve().parents[1] / "configs" / f"{preset}_cpu.yaml").read_text())
+precision = "bf16 autocast" if cfg.get("bf16") else "fp32"
+threads = cfg.get("threads", 1)
+
 root = bench / "synth-hpatches"
 if not root.is_dir():
     synthesize(write_skimage_photos(bench / "photos")[0].parent, root, seed=0)
@@ -69,9 +74,10 @@ text += f"""
   512 px crops, random homographies (perspective, rotation, scale), photometric and illumination
   changes, new random views every epoch; {ext} features ({'ORB-SLAM2-style, 1000 per view' if ext == 'orb' else 'pycolmap, authors options'}).
 - Command: `bash scripts/train_shipped.sh {preset} {run}` (config `configs/{preset}_cpu.yaml`).
-- Steps: {last['step']} optimiser steps of 8 pairs (AdamW 1e-3, 50 warm-up steps, cosine to 1 %, bf16 autocast).
-- Machine: {device_description(torch.device('cpu'))}, 2-core VM shared with a second training run
-  (one thread each); wall time about {wall / 60:.0f} min.
+- Steps: {last['step']} optimiser steps of {cfg['batch_size']} pairs (AdamW {cfg['lr']:g}, {cfg['warmup_steps']} warm-up steps, cosine to 1 %, {precision}),
+  from the identity start (`DescPP.reset_to_identity`).
+- Machine: {device_description(torch.device('cpu'))}, 2-core VM, {threads} thread(s), at times
+  shared with the other preset's run; wall time about {wall / 60:.0f} min.
 - Final training terms (mean of the last 20 steps): loss {mean['loss']:.3f}, AP enhanced {mean['ap']:.3f},
   AP raw {mean['ap_orig']:.3f}, booster {mean['boost']:.3f}.
 - Validation MMA@3 per epoch (synthetic HPatches from the held-out photos): """ + \
