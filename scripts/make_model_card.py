@@ -76,8 +76,8 @@ text += f"""
 - Command: `bash scripts/train_shipped.sh {preset} {run}` (config `configs/{preset}_cpu.yaml`).
 - Steps: {last['step']} optimiser steps of {cfg['batch_size']} pairs (AdamW {cfg['lr']:g}, {cfg['warmup_steps']} warm-up steps, cosine to 1 %, {precision}),
   from the identity start (`DescPP.reset_to_identity`).
-- Machine: {device_description(torch.device('cpu'))}, 2-core VM, {threads} thread(s), at times
-  shared with the other preset's run; wall time about {wall / 60:.0f} min.
+- Machine: 2-core VM, training on {threads} thread(s), at times shared with the other preset's run;
+  wall time about {wall / 60:.0f} min. Evaluated on {device_description(torch.device('cpu'))}.
 - Final training terms (mean of the last 20 steps): loss {mean['loss']:.3f}, AP enhanced {mean['ap']:.3f},
   AP raw {mean['ap_orig']:.3f}, booster {mean['boost']:.3f}.
 - Validation MMA@3 per epoch (synthetic HPatches from the held-out photos): """ + \
