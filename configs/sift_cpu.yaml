@@ -12,7 +12,7 @@ pairs_per_epoch: 400
 seed: 42
 crop: 512
 max_keypoints: 2048
-bf16: false          # bf16 autocast only pays on CPUs with AMX/AVX512-BF16 (this one has neither)
+bf16: false          # bf16 autocast only pays on CPUs with AMX/AVX512-BF16 (the AMD EPYC these weights were trained on has neither)
 checkpoint_every: 10
 resample: true          # new random views every epoch (a fixed pool is memorised)
 val_sequences: 8

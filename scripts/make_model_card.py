@@ -13,8 +13,8 @@ import shutil
 import sys
 
 import torch
-import yaml
 from pathlib import Path
+from safetensors import safe_open
 
 from descpp.bench import device_description
 from descpp.data.hpatches import synthesize
@@ -44,7 +44,8 @@ for r in train_records:
     prev = r["elapsed_s"]
 wall += prev
 
-cfg = yaml.safe_load((Path(__file__).resolve().parents[1] / "configs" / f"{preset}_cpu.yaml").read_text())
+with safe_open(str(run / "checkpoint.safetensors"), framework="pt") as f:
+    cfg = json.loads(f.metadata()["config"])  # what the run trained with, flags included
 precision = "bf16 autocast" if cfg.get("bf16") else "fp32"
 threads = cfg.get("threads", 1)
 
