@@ -2,7 +2,8 @@
 
     python scripts/make_model_card.py orb runs/orb     (after scripts/train_shipped.sh orb runs/orb)
 
-Copies RUN/model.safetensors to src/descpp/weights/<preset>.safetensors, evaluates raw vs enhanced
+Copies RUN/best.safetensors (the best validation epoch; RUN/model.safetensors, the last step, for runs
+without validation) to src/descpp/weights/<preset>.safetensors, evaluates raw vs enhanced
 on the synthetic HPatches benchmark built from scikit-image's photos (never used in training) and
 appends the results to src/descpp/weights/MODEL_CARD.md.
 """
@@ -27,7 +28,10 @@ preset, run = sys.argv[1], Path(sys.argv[2])
 bench = Path(sys.argv[3]) if len(sys.argv) > 3 else Path("runs/eval_skimage")
 weights_dir = Path(__file__).resolve().parents[1] / "src" / "descpp" / "weights"
 target = weights_dir / f"{preset}.safetensors"
-shutil.copyfile(run / "model.safetensors", target)
+source = run / "best.safetensors" if (run / "best.safetensors").is_file() else run / "model.safetensors"
+shutil.copyfile(source, target)
+with safe_open(str(source), framework="pt") as f:
+    shipped_step = int(f.metadata()["steps"])
 
 log = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
 train_records = [r for r in log if "loss" in r]
@@ -75,8 +79,9 @@ text += f"""
   512 px crops, random homographies (perspective, rotation, scale), photometric and illumination
   changes, new random views every epoch; {ext} features ({'ORB-SLAM2-style, 1000 per view' if ext == 'orb' else 'pycolmap, authors options'}).
 - Command: `bash scripts/train_shipped.sh {preset} {run}` (config `configs/{preset}_cpu.yaml`).
-- Steps: {last['step']} optimiser steps of {cfg['batch_size']} pairs (AdamW {cfg['lr']:g}, {cfg['warmup_steps']} warm-up steps, cosine to 1 %, {precision}),
-  from the identity start (`DescPP.reset_to_identity`).
+- Steps: {last['step']} optimiser steps of {cfg['batch_size']} pairs (AdamW {cfg['lr']:g}, {cfg['warmup_steps']} warm-up steps, cosine to 1 %, {precision},
+  FastAP with {cfg.get('loss_bins', 10)} bins, dropout {cfg.get('dropout') if cfg.get('dropout') is not None else 'of the preset (0.1)'}), from the identity start (`DescPP.reset_to_identity`);
+  these weights are those of step {shipped_step} ({'the best validation epoch' if source.name == 'best.safetensors' else 'the last step'}).
 - Machine: 2-core VM, training on {threads} thread(s), at times shared with the other preset's run;
   wall time about {wall / 60:.0f} min. Evaluated on {device_description(torch.device('cpu'))}.
 - Final training terms (mean of the last 20 steps): loss {mean['loss']:.3f}, AP enhanced {mean['ap']:.3f},

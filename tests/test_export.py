@@ -1,8 +1,7 @@
 import numpy as np
 import pytest
-import torch
 
-from descpp import Enhancer, load_model
+from descpp import Enhancer
 from descpp.export import compare_export, export_onnx, export_torchscript
 
 from .conftest import random_features, random_model
@@ -29,6 +28,12 @@ def test_onnx_matches_pytorch_at_every_length(orb_model, tmp_path_factory):
     for n in SIZES:
         r = compare_export(orb_model, path, "onnx", n)
         assert r["bit_agreement"] >= 0.999 and r["max_abs"] < 1e-4, (n, r)
+    import cv2
+
+    if int(cv2.__version__.split(".")[0]) >= 5:  # OpenCV's DNN (what a C++ ORB-SLAM links already)
+        for n in (1, 300):
+            r = compare_export(orb_model, path, "onnx", n, runtime="opencv")
+            assert r["bit_agreement"] >= 0.999 and r["max_abs"] < 1e-4, (n, r)
 
 
 def test_torchscript_matches_pytorch_at_every_length(tmp_path):

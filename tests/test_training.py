@@ -49,6 +49,23 @@ def test_training_reduces_the_loss_on_a_fixed_batch(photo_dir, tmp_path):
     assert np.mean(losses[-3:]) < np.mean(losses[:3])
 
 
+def test_best_validation_weights_are_kept(photo_dir, tmp_path):
+    from safetensors import safe_open
+
+    tr = Trainer(_cfg(photo_dir, tmp_path, val=str(photo_dir), val_sequences=2, epochs=2, lr=3e-3))
+    tr.fit()
+    log = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    vals = [r["val_mma3_orb_enh"] for r in log if "val_mma3_orb_enh" in r]
+    assert len(vals) == 2 and log[1].get("best") is True
+    with safe_open(str(tmp_path / "best.safetensors"), framework="pt") as f:
+        meta = f.metadata()
+    assert float(meta["val_mma3"]) == pytest.approx(max(vals), abs=1e-6)
+    assert int(meta["steps"]) == [r["step"] for r in log if r.get("best")][-1]
+    resumed = Trainer(_cfg(photo_dir, tmp_path, val=str(photo_dir), val_sequences=2, epochs=2))
+    resumed.load_checkpoint(tmp_path / "checkpoint.safetensors")
+    assert resumed.best_val == pytest.approx(max(vals))
+
+
 def test_yaml_config_and_unknown_options(tmp_path):
     (tmp_path / "c.yaml").write_text("preset: sift\nbatch_size: 4\n")
     cfg = TrainConfig.from_yaml(tmp_path / "c.yaml", lr=0.01)

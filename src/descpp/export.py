@@ -36,7 +36,7 @@ def example_inputs(model: DescPP, n: int = 64, seed: int = 0):
 def export_onnx(model: DescPP, out: str | Path, opset: int = 18) -> Path:
     """Write an ONNX graph with a dynamic keypoint count."""
     model = model.eval().set_scan_backend("torch")
-    wrapper = _Single(model)
+    wrapper = _Single(model).eval()
     n = torch.export.Dim("num_keypoints", min=1, max=1 << 20)
     torch.onnx.export(wrapper, example_inputs(model), str(out), dynamo=True, opset_version=opset,
                       input_names=["descriptors", "keypoints"], output_names=["enhanced"],
@@ -63,6 +63,8 @@ def register(sub):
     p.add_argument("--format", choices=("onnx", "torchscript"), default="onnx")
     p.add_argument("--out", required=True)
     p.add_argument("--check", action="store_true", help="compare the export with PyTorch at N = 1, 100, 1500")
+    p.add_argument("--runtime", choices=("onnxruntime", "opencv"), default="onnxruntime",
+                   help="what runs the ONNX graph for --check (opencv: cv2.dnn, OpenCV >= 5)")
     p.set_defaults(func=run)
 
 
@@ -79,12 +81,23 @@ def run(args) -> int:
     path = (export_onnx if args.format == "onnx" else export_torchscript)(model, args.out)
     report = {"out": str(path), "format": args.format, "preset": args.preset}
     if args.check:
-        report["check"] = {str(n): compare_export(model, path, args.format, n) for n in (1, 100, 1500)}
+        report["check"] = {str(n): compare_export(model, path, args.format, n, args.runtime)
+                           for n in (1, 100, 1500)}
     print(json.dumps(report))
     return 0
 
 
-def run_exported(path: str | Path, fmt: str, d: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
+def run_exported(path: str | Path, fmt: str, d: torch.Tensor, k: torch.Tensor,
+                 runtime: str = "onnxruntime") -> torch.Tensor:
+    """The exported graph on (N, D), (N, G) inputs; ONNX runs in ``onnxruntime`` or ``opencv``
+    (OpenCV's DNN module, 5.x: 4.x rejects the dynamic keypoint count)."""
+    if fmt == "onnx" and runtime == "opencv":
+        import cv2
+
+        net = cv2.dnn.readNetFromONNX(str(path))
+        net.setInput(d.numpy(), "descriptors")
+        net.setInput(k.numpy(), "keypoints")
+        return torch.from_numpy(net.forward("enhanced"))
     if fmt == "onnx":
         import onnxruntime as ort
 
@@ -95,12 +108,12 @@ def run_exported(path: str | Path, fmt: str, d: torch.Tensor, k: torch.Tensor) -
         return torch.jit.load(str(path))(d, k)
 
 
-def compare_export(model: DescPP, path, fmt: str, n: int) -> dict:
+def compare_export(model: DescPP, path, fmt: str, n: int, runtime: str = "onnxruntime") -> dict:
     """Agreement of the exported graph with PyTorch at N = ``n`` (bit agreement / min cosine)."""
     d, k = example_inputs(model, n, seed=n)
     with torch.no_grad():
         ref = model.set_scan_backend("auto")(d, k)
-    out = run_exported(path, fmt, d, k)
+    out = run_exported(path, fmt, d, k, runtime)
     if model.config.binary:
         return {"bit_agreement": float(((out >= 0) == (ref >= 0)).float().mean()),
                 "max_abs": float((out - ref).abs().max())}

@@ -13,6 +13,7 @@ class TrainConfig:
     out: str = "runs/train"
     val: str | None = None          # folder of held-out images for the per-epoch MMA
     block: str = "mamba-afts"
+    dropout: float | None = None    # None: the preset's (0.1, the authors')
     lr: float = 1e-3
     weight_decay: float = 0.01
     warmup_steps: int = 500
@@ -25,6 +26,7 @@ class TrainConfig:
     crop: int = 512
     max_keypoints: int = 2048
     boost_weight: float = 1.0
+    loss_bins: int = 10             # FastAP histogram bins over [0, max distance] (the paper: 10)
     bf16: bool = False
     resample: bool = False          # new random views every epoch (re-extracts features)
     motion_blur: bool = False

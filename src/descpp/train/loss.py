@@ -86,10 +86,11 @@ def fast_ap(dist: torch.Tensor, pos: torch.Tensor, neg: torch.Tensor, max_dist: 
     return (h_pos * cum_pos / cum_all.clamp_min(EPS)).sum(-1) / n_pos.clamp_min(1.0)
 
 
-def pair_ap(desc_a: torch.Tensor, desc_b: torch.Tensor, labels: Labels, binary: bool) -> torch.Tensor:
+def pair_ap(desc_a: torch.Tensor, desc_b: torch.Tensor, labels: Labels, binary: bool,
+            bins: int = BINS) -> torch.Tensor:
     """Per-anchor AP of anchors ``desc_a[labels.anchors]`` against all of ``desc_b``."""
     dist, max_dist = descriptor_distances(desc_a[labels.anchors], desc_b, binary)
-    return fast_ap(dist, labels.pos, labels.neg, max_dist)
+    return fast_ap(dist, labels.pos, labels.neg, max_dist, bins)
 
 
 def booster_terms(ap_enh: torch.Tensor, ap_orig: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -78,13 +78,15 @@ class Trainer:
             except ImportError:
                 pass
         torch.manual_seed(cfg.seed)
-        self.model = load_model(cfg.preset, block=cfg.block).to(self.device).train()
+        options = {"block": cfg.block} if cfg.dropout is None else {"block": cfg.block, "dropout": cfg.dropout}
+        self.model = load_model(cfg.preset, **options).to(self.device).train()
         self.binary = self.model.config.binary
         self.opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
         self.dataset, self.n_pairs = make_dataset(cfg, self.out / "cache")
         self.steps_per_epoch = cfg.steps_per_epoch(self.n_pairs)
         self.total_steps = cfg.epochs * self.steps_per_epoch
         self.step = 0
+        self.best_val: float | None = None  # best validation MMA@3 of the enhanced descriptors
         self.writer = None
 
     # -- checkpoints ----------------------------------------------------------------------------
@@ -102,6 +104,7 @@ class Trainer:
                 tensors[f"opt/{i}/{k}"] = v.detach().cpu().contiguous().reshape(v.shape)
         tensors["rng/torch"] = torch.get_rng_state()
         meta = {"step": str(self.step), "config": json.dumps(self.cfg.__dict__),
+                "best_val": json.dumps(self.best_val),
                 "param_groups": json.dumps(state["param_groups"]),
                 "model_config": self.model.config.to_json()}
         tmp = self.out / "checkpoint.tmp"
@@ -125,6 +128,7 @@ class Trainer:
         self.opt.load_state_dict({"state": opt_state, "param_groups": json.loads(meta["param_groups"])})
         torch.set_rng_state(tensors["rng/torch"])
         self.step = int(meta["step"])
+        self.best_val = json.loads(meta.get("best_val", "null"))
 
     # -- one optimiser step ---------------------------------------------------------------------
     def pair_indices(self, step: int) -> list[int]:
@@ -162,9 +166,9 @@ class Trainer:
                 if len(lab.anchors) == 0:
                     continue
                 lab = type(lab)(*(v.to(self.device) for v in (lab.anchors, lab.pos, lab.neg)))
-                ap_e = pair_ap(x, y, lab, self.binary)
+                ap_e = pair_ap(x, y, lab, self.binary, cfg.loss_bins)
                 with torch.no_grad():
-                    ap_o = pair_ap(ox, oy, lab, self.binary)
+                    ap_o = pair_ap(ox, oy, lab, self.binary, cfg.loss_bins)
                 ap_term, boost = booster_terms(ap_e, ap_o)
                 loss = loss + ap_term.sum() + cfg.boost_weight * boost.sum()
                 sums += torch.tensor([0.0, ap_e.sum().item(), ap_o.sum().item(), boost.sum().item()],
@@ -230,6 +234,7 @@ class Trainer:
             if self.step % self.steps_per_epoch == 0 or self.step == last_step:
                 record.update(self.validate() or {})
                 record["epoch"] = self.step // self.steps_per_epoch
+                self.keep_if_best(record)
             if self.step % self.cfg.checkpoint_every == 0 or self.step == last_step:
                 self.save_checkpoint()
             if log is not None:
@@ -250,6 +255,16 @@ class Trainer:
         if log is not None:
             log.close()
         return record
+
+    def keep_if_best(self, record: dict):
+        """Save ``OUT/best.safetensors`` when the enhanced validation MMA@3 is the best so far."""
+        val = next((v for k, v in record.items() if k.startswith("val_mma3_") and k.endswith("_enh")), None)
+        if val is None or (self.best_val is not None and val <= self.best_val):
+            return
+        self.best_val = val
+        record["best"] = True
+        save_weights(self.model, self.out / "best.safetensors",
+                     {"steps": str(self.step), "data": self.cfg.data, "val_mma3": f"{val:.6f}"})
 
     def replicas_identical(self) -> bool:
         """Whether every process holds bit-identical parameters (data-parallel sanity check)."""
