@@ -16,6 +16,14 @@ def test_fast_ap_perfect_and_reversed_rankings():
     assert fast_ap(reversed_, pos, neg, 4.0).item() < 0.3
 
 
+def test_finer_histograms_resolve_close_negatives():
+    # Positive at 0.10, negative at 0.30: the same 0.4-wide bin at 10 bins, apart at 40 (0.1 wide).
+    dist = torch.tensor([[0.10, 0.30]])
+    pos = torch.tensor([[True, False]])
+    coarse, fine = fast_ap(dist, pos, ~pos, 4.0, bins=10).item(), fast_ap(dist, pos, ~pos, 4.0, bins=40).item()
+    assert coarse < 0.8 and fine == 1.0
+
+
 def test_ignored_candidates_do_not_count():
     dist = torch.tensor([[1.0, 0.1]])
     pos = torch.tensor([[True, False]])
