@@ -5,7 +5,7 @@
 Copies RUN/best.safetensors (the best validation epoch; RUN/model.safetensors, the last step, for runs
 without validation) to src/descpp/weights/<preset>.safetensors, evaluates raw vs enhanced
 on the synthetic HPatches benchmark built from scikit-image's photos (never used in training) and
-appends the results to src/descpp/weights/MODEL_CARD.md.
+writes the results into src/descpp/weights/MODEL_CARD.md (replacing that preset's section).
 """
 from __future__ import annotations
 
@@ -71,6 +71,11 @@ card = weights_dir / "MODEL_CARD.md"
 text = card.read_text() if card.is_file() else (
     "# Shipped Desc++ weights\n\nTrained with descpp's own pipeline (`scripts/train_shipped.sh`), "
     "self-supervised homography pairs, FastAP booster loss.\n")
+heading = f"\n## `{preset}.safetensors`\n"
+if heading in text:  # replace this preset's previous section, keep the others
+    start = text.index(heading)
+    end = text.find("\n## `", start + len(heading))
+    text = text[:start] + (text[end:] if end >= 0 else "")
 text += f"""
 ## `{preset}.safetensors`
 
