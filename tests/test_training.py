@@ -72,6 +72,10 @@ def test_yaml_config_and_unknown_options(tmp_path):
     assert (cfg.preset, cfg.batch_size, cfg.lr, cfg.warmup_steps) == ("sift", 4, 0.01, 500)
     with pytest.raises(ValueError, match="unknown training option"):
         TrainConfig.make(learning_rate=1)
+    with pytest.raises(ValueError, match="loss_bins"):
+        TrainConfig.make(loss_bins=0)
+    with pytest.raises(ValueError, match="dropout"):
+        TrainConfig.make(dropout=1.5)
 
 
 @pytest.mark.slow
