@@ -76,6 +76,8 @@ def test_unknown_options_are_errors():
         get_config("orb", block="lstm")
     with pytest.raises(TypeError, match="unknown model option"):
         get_config("orb", width=3)
+    with pytest.raises(ValueError, match="dropout"):  # also what `descpp train --dropout` reaches
+        get_config("orb", dropout=1.5)
 
 
 def test_zero_keypoints_through_the_module():

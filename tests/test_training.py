@@ -74,8 +74,6 @@ def test_yaml_config_and_unknown_options(tmp_path):
         TrainConfig.make(learning_rate=1)
     with pytest.raises(ValueError, match="loss_bins"):
         TrainConfig.make(loss_bins=0)
-    with pytest.raises(ValueError, match="dropout"):
-        TrainConfig.make(dropout=1.5)
 
 
 @pytest.mark.slow

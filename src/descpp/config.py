@@ -47,6 +47,8 @@ class ModelConfig:
             raise ValueError("lff_groups, lff_dims and lff_gammas must have one entry per group")
         if any(d % 2 for d in self.lff_dims):
             raise ValueError("lff_dims must be even (cos and sin halves)")
+        if not 0.0 <= float(self.dropout) < 1.0:
+            raise ValueError(f"dropout must be in [0, 1), got {self.dropout}")
 
     @property
     def dt_rank(self) -> int:

@@ -39,8 +39,6 @@ class TrainConfig:
     def __post_init__(self):
         if int(self.loss_bins) < 1:
             raise ValueError(f"loss_bins must be >= 1, got {self.loss_bins}")
-        if self.dropout is not None and not 0.0 <= float(self.dropout) < 1.0:
-            raise ValueError(f"dropout must be in [0, 1), got {self.dropout}")
 
     @classmethod
     def from_yaml(cls, path: str | Path, **overrides) -> "TrainConfig":
