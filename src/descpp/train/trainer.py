@@ -78,8 +78,10 @@ class Trainer:
             except ImportError:
                 pass
         torch.manual_seed(cfg.seed)
-        options = {"block": cfg.block} if cfg.dropout is None else {"block": cfg.block, "dropout": cfg.dropout}
-        self.model = load_model(cfg.preset, **options).to(self.device).train()
+        overrides = {"block": cfg.block}
+        if cfg.dropout is not None:
+            overrides["dropout"] = cfg.dropout
+        self.model = load_model(cfg.preset, **overrides).to(self.device).train()
         self.binary = self.model.config.binary
         self.opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
         self.dataset, self.n_pairs = make_dataset(cfg, self.out / "cache")
