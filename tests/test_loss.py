@@ -72,3 +72,34 @@ def test_gradient_flows_through_the_straight_through_sign():
     (1 - ap).mean().backward()
     assert model.final_proj.weight.grad.abs().sum() > 0
     assert model.denc.encoder[0].weight.grad.abs().sum() > 0
+
+
+def test_nce_prefers_the_positive_and_cannot_collapse():
+    from descpp.train.loss import Labels, pair_nce
+
+    torch.manual_seed(0)
+    b = torch.randn(50, 256).sign()
+    a = b.clone()
+    a[:, :40] *= -1  # each anchor is 40 bits from its own positive, ~128 from the others
+    lab = Labels(torch.arange(50), torch.eye(50, dtype=torch.bool), ~torch.eye(50, dtype=torch.bool))
+    good = pair_nce(a, b, lab, binary=True, temperature=0.05)
+    assert (good >= 0).all() and good.mean() < 1.0
+    collapsed = pair_nce(torch.ones(50, 256), torch.ones(50, 256), lab, binary=True, temperature=0.05)
+    torch.testing.assert_close(collapsed, torch.full((50,), float(np.log(50))))
+    assert collapsed.mean() > good.mean()  # identical descriptors are the worst case, not a minimum
+    swapped = pair_nce(a, b.roll(1, 0), lab, binary=True, temperature=0.05)
+    assert swapped.mean() > collapsed.mean()
+
+
+def test_nce_ignores_the_ignore_band():
+    from descpp.train.loss import Labels, pair_nce
+
+    a = torch.tensor([[1.0, 0.0]])
+    b = torch.tensor([[1.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    pos = torch.tensor([[True, False, False]])
+    with_ignored = pair_nce(a, b, Labels(torch.tensor([0]), pos, torch.tensor([[False, False, True]])),
+                            binary=False, temperature=0.1)
+    as_negative = pair_nce(a, b, Labels(torch.tensor([0]), pos, torch.tensor([[False, True, True]])),
+                           binary=False, temperature=0.1)
+    assert with_ignored.item() < as_negative.item()
+    assert as_negative.item() > np.log(2) - 1e-4  # a negative identical to the positive halves it

@@ -55,15 +55,44 @@ def test_best_validation_weights_are_kept(photo_dir, tmp_path):
     tr = Trainer(_cfg(photo_dir, tmp_path, val=str(photo_dir), val_sequences=2, epochs=2, lr=3e-3))
     tr.fit()
     log = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
-    vals = [r["val_mma3_orb_enh"] for r in log if "val_mma3_orb_enh" in r]
-    assert len(vals) == 2 and log[1].get("best") is True
+    # The learning curve starts at the untrained network, whose gain is 0 by construction.
+    assert log[0]["step"] == 0 and log[0]["pairs_seen"] == 0
+    assert log[0]["val_rg5_overall"] == 0.0 and log[0]["val_mma5_overall_raw"] == log[0]["val_mma5_overall_enh"]
+    vals = [r["val_mma5_overall_enh"] for r in log[1:] if "val_mma5_overall_enh" in r]
+    assert len(vals) == 2 and log[2].get("best") is True
+    for r in log[1:]:
+        if "val_rg3_overall" in r:
+            assert r["val_rg3_overall"] == pytest.approx(
+                100 * (r["val_mma3_overall_enh"] / r["val_mma3_overall_raw"] - 1))
+            assert r["val_rg3_viewpoint"] is None  # the two sequences are both illumination ones
     with safe_open(str(tmp_path / "best.safetensors"), framework="pt") as f:
         meta = f.metadata()
-    assert float(meta["val_mma3"]) == pytest.approx(max(vals), abs=1e-6)
+    assert float(meta["val_mma5_overall_enh"]) == pytest.approx(max(vals), abs=1e-6)
     assert int(meta["steps"]) == [r["step"] for r in log if r.get("best")][-1]
     resumed = Trainer(_cfg(photo_dir, tmp_path, val=str(photo_dir), val_sequences=2, epochs=2))
     resumed.load_checkpoint(tmp_path / "checkpoint.safetensors")
     assert resumed.best_val == pytest.approx(max(vals))
+
+
+@pytest.mark.parametrize("options", [dict(binary_loss="tanh"), dict(nce_weight=0.5, nce_temperature=0.1)])
+def test_loss_variants_train(photo_dir, tmp_path, options):
+    tr = Trainer(_cfg(photo_dir, tmp_path, pairs_per_epoch=2, epochs=30, warmup_steps=1, lr=3e-3, **options))
+    records = [tr.train_step() for _ in range(10)]
+    assert all(np.isfinite(r["loss"]) for r in records)
+    if options.get("binary_loss") == "tanh":  # the step-0 tanh output already carries a gradient signal
+        assert records[-1]["ap"] != records[0]["ap"]
+    else:
+        assert records[0]["nce"] > 0
+    assert np.mean([r["loss"] for r in records[-3:]]) < np.mean([r["loss"] for r in records[:3]])
+
+
+def test_identity_fraction_pairs_have_no_geometric_change(photo_dir):
+    from descpp.data.homography_pairs import HomographyPairs, PairOptions
+
+    ds = HomographyPairs(photo_dir, PairOptions(crop=128, max_keypoints=64, identity_fraction=1.0), seed=1)
+    assert all(np.array_equal(ds.get(i).H, np.eye(3)) for i in range(3))
+    ds = HomographyPairs(photo_dir, PairOptions(crop=128, max_keypoints=64, identity_fraction=0.0), seed=1)
+    assert not any(np.array_equal(ds.get(i).H, np.eye(3)) for i in range(3))
 
 
 def test_yaml_config_and_unknown_options(tmp_path):
@@ -72,6 +101,12 @@ def test_yaml_config_and_unknown_options(tmp_path):
     assert (cfg.preset, cfg.batch_size, cfg.lr, cfg.warmup_steps) == ("sift", 4, 0.01, 500)
     with pytest.raises(ValueError, match="unknown training option"):
         TrainConfig.make(learning_rate=1)
+    with pytest.raises(ValueError, match="binary_loss"):
+        TrainConfig.make(binary_loss="soft")
+    with pytest.raises(ValueError, match="identity_fraction"):
+        TrainConfig.make(identity_fraction=1.5)
+    with pytest.raises(ValueError, match="nce_temperature"):
+        TrainConfig.make(nce_temperature=0)
     with pytest.raises(ValueError, match="loss_bins"):
         TrainConfig.make(loss_bins=0)
 

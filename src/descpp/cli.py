@@ -80,16 +80,20 @@ def _registrars():
     from .export import register as export
     from .slam.cli import register_eval as slam
     from .slam.vocabulary import register as vocab
+    from .hub import register as weights
     from .train.cli import register as train
+    from .train.curves import register as curves
 
-    return [demo, evaluation, train, bench, export, slam, vocab]
+    return [demo, evaluation, train, curves, bench, export, slam, vocab, weights]
 
 
 def main(argv: list[str] | None = None) -> int:
+    from .hub import FetchError
+
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (ValueError, TypeError, FileNotFoundError) as exc:
+    except (ValueError, TypeError, FileNotFoundError, FetchError) as exc:
         print(f"descpp {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

@@ -32,10 +32,8 @@ class Method:
         """Folder name for cached features; None when the features must not be cached."""
         if self.enhancer is not None:
             return None
-        if self.options:
-            return None  # precomputed features are read, not cached
-        key = f"{self.extractor_name}-n{self.n_features}"
-        if self.weights is None:
+        key = self.raw_cache_key()
+        if key is None or self.weights is None:
             return key
         path = self.weights
         if path == "default":
@@ -46,6 +44,12 @@ class Method:
                 return None
         digest = hashlib.sha1(Path(path).read_bytes()).hexdigest()[:12]
         return f"{key}+descpp-{digest}"
+
+    def raw_cache_key(self) -> str | None:
+        """Folder name for the extractor's own (not enhanced) features; None for precomputed ones."""
+        if self.options:
+            return None  # precomputed features are read, not cached
+        return f"{self.extractor_name}-n{self.n_features}"
 
     def build(self, device=None):
         """``(extractor, enhancer or None)``."""

@@ -1,24 +1,18 @@
 """Saving and loading weights: our safetensors files and the authors' ``.pt`` checkpoints."""
 from __future__ import annotations
 
-from importlib import resources
 from pathlib import Path
 
 import torch
 
 from .config import ModelConfig, get_config
+from .hub import REGISTRY, default_weights_path, resolve
 
 FORMAT = "descpp-weights-1"
 
 
 class CheckpointError(ValueError):
     """A weights file that is corrupt or does not fit the requested model."""
-
-
-def default_weights_path(preset: str) -> Path | None:
-    """The shipped weights of ``preset``, or None when none ship with this version."""
-    path = Path(str(resources.files("descpp") / "weights" / f"{preset}.safetensors"))
-    return path if path.is_file() else None
 
 
 def save_weights(model: torch.nn.Module, path: str | Path, extra: dict[str, str] | None = None):
@@ -79,13 +73,23 @@ def load_state(model: torch.nn.Module, state: dict[str, torch.Tensor], source: s
 
 
 def resolve_config(preset: str, weights: str | Path | None, **overrides) -> tuple[ModelConfig, Path | None]:
-    """The config to build and the file to load for ``load_model(preset, weights)``."""
+    """The config to build and the file to load for ``load_model(preset, weights)``.
+
+    ``weights``: None, ``"default"`` (shipped), ``"authors"`` (the authors' checkpoint of ``preset``,
+    fetched on first use), a registry name (``descpp weights list``) or a file path.
+    """
     if weights is None:
         return get_config(preset, **overrides), None
-    if str(weights) == "default":
+    name = f"authors-{preset}" if str(weights) == "authors" else str(weights)
+    if name == "default":
         path = default_weights_path(preset)
         if path is None:
             raise FileNotFoundError(f"no shipped weights for preset {preset!r} in this version")
+    elif name in REGISTRY:
+        entry = REGISTRY[name]
+        if entry.preset != preset:
+            raise CheckpointError(f"weights {name!r} are for preset {entry.preset!r}, not {preset!r}")
+        path = resolve(name)
     else:
         path = Path(weights)
     return get_config(preset, **overrides), path

@@ -27,6 +27,7 @@ class PairOptions:
     homography_strength: float = 1.0
     photometric_strength: float = 1.0
     motion_blur: bool = False
+    identity_fraction: float = 0.0  # pairs with no geometric change (HPatches' illumination half)
 
 
 @dataclass
@@ -106,8 +107,12 @@ class HomographyPairs:
         rng = np.random.default_rng(list(key))
         o = self.options
         img = _random_crop(self._image(int(rng.integers(len(self.paths)))), o.crop, rng)
-        H = random_homography(rng, o.crop, o.crop, strength=o.homography_strength * rng.uniform(0.2, 1.0))
-        view_b = warp_image(img, H)
+        if rng.random() < o.identity_fraction:
+            H = np.eye(3)
+            view_b = img
+        else:
+            H = random_homography(rng, o.crop, o.crop, strength=o.homography_strength * rng.uniform(0.2, 1.0))
+            view_b = warp_image(img, H)
         view_a = photometric(img, rng, o.photometric_strength * rng.uniform(0.0, 1.0), o.motion_blur)
         view_b = photometric(view_b, rng, o.photometric_strength * rng.uniform(0.0, 1.0), o.motion_blur)
         if self._extractor is None:

@@ -32,6 +32,20 @@ def register(sub):
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--max-side", type=int, default=640)
     s.set_defaults(func=run_synth)
+    g = dsub.add_parser("gather", help="collect training photos from installed Debian packages")
+    g.add_argument("--out", required=True, help="training folder to fill")
+    g.add_argument("--package", action="append", default=None,
+                   help="Debian package to read images from (repeatable; default: game/desktop artwork, opencv-doc)")
+    g.add_argument("--val-out", default=None, help="move --val-count held-out validation images here")
+    g.add_argument("--val-count", type=int, default=0)
+    g.add_argument("--exclude", action="append", default=[],
+                   help="folder of evaluation photos to de-duplicate against (scikit-image's always are)")
+    g.add_argument("--max-images", type=int, default=None)
+    g.add_argument("--min-side", type=int, default=256)
+    g.add_argument("--max-side", type=int, default=1024)
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--json", action="store_true")
+    g.set_defaults(func=run_gather)
     from ..slam.cli import register as synth_stereo
 
     synth_stereo(dsub)
@@ -81,6 +95,21 @@ def run_synth(args) -> int:
 
     written = synthesize(args.images, args.out, seed=args.seed, max_side=args.max_side)
     print(f"wrote {len(written)} sequences to {args.out}")
+    return 0
+
+
+def run_gather(args) -> int:
+    from ..data.gather import DEFAULT_PACKAGES, gather, package_files, split_holdout
+
+    files = [f for pkg in (args.package or DEFAULT_PACKAGES) for f in package_files(pkg)]
+    report = gather(files, args.out, args.min_side, args.max_side, args.max_images, args.exclude,
+                    progress=not args.json)
+    held = split_holdout(args.out, args.val_out, args.val_count, args.seed) if args.val_out else []
+    summary = {"candidates": len(files), "kept": len(report.kept) - len(held), "validation": len(held),
+               "skipped": report.skipped, "out": args.out, "val_out": args.val_out}
+    print(json.dumps(summary) if args.json else
+          f"kept {summary['kept']} training images in {args.out}"
+          + (f", {len(held)} held out in {args.val_out}" if held else "") + f"; skipped {report.skipped}")
     return 0
 
 

@@ -73,16 +73,20 @@ def evaluate(root: str | Path, methods: list[Method], cache_dir: str | Path | No
                            "viewpoint": 5 * sum(s.kind == "viewpoint" for s in seqs)}}
     for method in methods:
         extractor, enhancer = method.build()
-        key = method.cache_key()
+        key, raw_key = method.cache_key(), method.raw_cache_key()
         per_pair = {"illumination": [], "viewpoint": []}
         n_feats, n_matches = [], []
         t0 = time.perf_counter()
         bar = tqdm(seqs, desc=method.name, disable=not progress, leave=False)
         for seq in bar:
-            def compute(k):
+            def extract(k):
                 path = seq.images[k - 1]
-                feats = extractor(path) if getattr(extractor, "takes_path", False) else extractor(read_image(path))
-                return enhancer.enhance(feats) if enhancer is not None else feats
+                return extractor(path) if getattr(extractor, "takes_path", False) else extractor(read_image(path))
+
+            def compute(k):  # an enhanced method reuses the raw method's cached features
+                if enhancer is None:
+                    return extract(k)
+                return enhancer.enhance(cache.get(raw_key, seq.name, k, lambda: extract(k)))
             feats = [cache.get(key, seq.name, k, lambda k=k: compute(k)) for k in range(1, 7)]
             n_feats.extend(len(f["keypoints"]) for f in feats)
             for k in range(2, 7):

@@ -27,9 +27,15 @@ class TrainConfig:
     max_keypoints: int = 2048
     boost_weight: float = 1.0
     loss_bins: int = 10             # FastAP histogram bins over [0, max distance] (the paper: 10)
+    binary_loss: str = "ste"        # ORB: "ste" (sign forward, tanh gradient; the authors') or "tanh"
+                                    # (loss on the tanh values: a bit's move towards flipping shows)
+    nce_weight: float = 0.0         # weight of the softmax term over the other view (0: the paper's loss)
+    nce_temperature: float = 0.05
     bf16: bool = False
     resample: bool = False          # new random views every epoch (re-extracts features)
     motion_blur: bool = False
+    identity_fraction: float = 0.0  # homography data: pairs with photometric change only
+    cache: str | None = None        # feature pool folder (default OUT/cache); runs may share one
     checkpoint_every: int = 25      # steps
     val_sequences: int = 8
     tensorboard: bool = False
@@ -39,6 +45,12 @@ class TrainConfig:
     def __post_init__(self):
         if int(self.loss_bins) < 1:
             raise ValueError(f"loss_bins must be >= 1, got {self.loss_bins}")
+        if self.binary_loss not in ("ste", "tanh"):
+            raise ValueError(f"binary_loss must be 'ste' or 'tanh', got {self.binary_loss!r}")
+        if float(self.nce_temperature) <= 0:
+            raise ValueError(f"nce_temperature must be > 0, got {self.nce_temperature}")
+        if not 0.0 <= float(self.identity_fraction) <= 1.0:
+            raise ValueError(f"identity_fraction must be in [0, 1], got {self.identity_fraction}")
 
     @classmethod
     def from_yaml(cls, path: str | Path, **overrides) -> "TrainConfig":

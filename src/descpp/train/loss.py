@@ -93,6 +93,28 @@ def pair_ap(desc_a: torch.Tensor, desc_b: torch.Tensor, labels: Labels, binary: 
     return fast_ap(dist, labels.pos, labels.neg, max_dist, bins)
 
 
+def pair_nce(desc_a: torch.Tensor, desc_b: torch.Tensor, labels: Labels, binary: bool,
+             temperature: float) -> torch.Tensor:
+    """Per-anchor softmax cross-entropy over the other view: (A,).
+
+    Similarity ``s = a.b / D`` (±1 vectors) or ``a.b`` (unit vectors), logits ``s / temperature``
+    over every candidate that is not ignored; the target is the set of positives:
+    ``logsumexp(all) - logsumexp(positives)`` >= 0. Unlike a hinge on distances it has no trivial
+    minimum: identical descriptors give every candidate the same logit, i.e. the largest loss,
+    ``log(#candidates / #positives)``.
+    """
+    a = desc_a[labels.anchors]
+    sim = a @ desc_b.t()
+    if binary:
+        sim = sim / a.shape[1]
+    logits = sim / temperature
+    keep = labels.pos | labels.neg
+    neg_inf = torch.finfo(logits.dtype).min
+    all_ = torch.where(keep, logits, neg_inf).logsumexp(1)
+    pos = torch.where(labels.pos, logits, neg_inf).logsumexp(1)
+    return all_ - pos
+
+
 def booster_terms(ap_enh: torch.Tensor, ap_orig: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Per-anchor ``1 - AP_enh`` and ``relu(AP_orig / AP_enh - 1)`` (the latter without gradient
     through AP_orig)."""

@@ -16,7 +16,12 @@ from ..api import load_model, prepare_inputs
 from ..model.descpp import straight_through_sign
 from ..weights import save_weights
 from .config import TrainConfig
-from .loss import booster_terms, make_labels, pair_ap
+from .loss import booster_terms, make_labels, pair_ap, pair_nce
+
+
+# Validation keypoints per image: the evaluation's (ORB-SLAM2-style ORB at 3000, SIFT's default).
+VAL_FEATURES = {"orb": 3000, "sift": None}
+SELECT_ON = "val_mma5_overall_enh"  # the record key that picks best.safetensors
 
 
 def lr_factor(step: int, warmup: int, total: int, min_ratio: float) -> float:
@@ -35,7 +40,8 @@ def make_dataset(cfg: TrainConfig, cache_dir: Path):
     if kind == "homography":
         from ..data.homography_pairs import HomographyPairs, PairOptions
 
-        opts = PairOptions(cfg.crop, cfg.max_keypoints, extractor, motion_blur=cfg.motion_blur)
+        opts = PairOptions(cfg.crop, cfg.max_keypoints, extractor, motion_blur=cfg.motion_blur,
+                           identity_fraction=cfg.identity_fraction)
         return HomographyPairs(where, opts, cfg.seed, cache_dir), cfg.pairs_per_epoch
     if kind == "megadepth":
         from ..data.megadepth import MegaDepthPairs
@@ -84,11 +90,11 @@ class Trainer:
         self.model = load_model(cfg.preset, **overrides).to(self.device).train()
         self.binary = self.model.config.binary
         self.opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-        self.dataset, self.n_pairs = make_dataset(cfg, self.out / "cache")
+        self.dataset, self.n_pairs = make_dataset(cfg, Path(cfg.cache) if cfg.cache else self.out / "cache")
         self.steps_per_epoch = cfg.steps_per_epoch(self.n_pairs)
         self.total_steps = cfg.epochs * self.steps_per_epoch
         self.step = 0
-        self.best_val: float | None = None  # best validation MMA@3 of the enhanced descriptors
+        self.best_val: float | None = None  # best validation SELECT_ON of the enhanced descriptors
         self.writer = None
 
     # -- checkpoints ----------------------------------------------------------------------------
@@ -155,13 +161,13 @@ class Trainer:
         for g in self.opt.param_groups:
             g["lr"] = cfg.lr * lr_factor(self.step, cfg.warmup_steps, self.total_steps, cfg.min_lr_ratio)
         self.opt.zero_grad(set_to_none=False)
-        sums = torch.zeros(4, dtype=torch.float64)  # loss, AP enhanced, AP original, boost
+        sums = torch.zeros(6, dtype=torch.float64)  # loss, AP enhanced, AP original, boost, NCE, AP binarised
         for (da, ga), (db, gb), lab_ab, lab_ba in pairs:
             da, ga, db, gb = (x.to(self.device) for x in (da, ga, db, gb))
             ctx = torch.autocast(self.device.type, dtype=torch.bfloat16) if cfg.bf16 else _Null()
             with ctx:
                 ea, eb = model(da, ga).float(), model(db, gb).float()
-            if self.binary:
+            if self.binary and cfg.binary_loss == "ste":
                 ea, eb = straight_through_sign(ea), straight_through_sign(eb)
             loss = ea.new_zeros(())
             for (x, y, ox, oy), lab in (((ea, eb, da, db), lab_ab), ((eb, ea, db, da), lab_ba)):
@@ -171,10 +177,15 @@ class Trainer:
                 ap_e = pair_ap(x, y, lab, self.binary, cfg.loss_bins)
                 with torch.no_grad():
                     ap_o = pair_ap(ox, oy, lab, self.binary, cfg.loss_bins)
+                    ap_h = pair_ap(x.sign(), y.sign(), lab, True, cfg.loss_bins) \
+                        if self.binary and cfg.binary_loss == "tanh" else ap_e
                 ap_term, boost = booster_terms(ap_e, ap_o)
                 loss = loss + ap_term.sum() + cfg.boost_weight * boost.sum()
-                sums += torch.tensor([0.0, ap_e.sum().item(), ap_o.sum().item(), boost.sum().item()],
-                                     dtype=torch.float64)
+                nce = pair_nce(x, y, lab, self.binary, cfg.nce_temperature).sum() if cfg.nce_weight else \
+                    loss.new_zeros(())
+                loss = loss + cfg.nce_weight * nce
+                sums += torch.tensor([0.0, ap_e.sum().item(), ap_o.sum().item(), boost.sum().item(),
+                                      nce.item(), ap_h.sum().item()], dtype=torch.float64)
             sums[0] += loss.item()
             if loss.requires_grad:  # a pair whose views share no keypoint adds nothing
                 (loss / denom).backward()
@@ -185,16 +196,21 @@ class Trainer:
         self.opt.step()
         self.step += 1
         s = (sums / denom).tolist()
-        return {"step": self.step, "loss": s[0], "ap": s[1], "ap_orig": s[2], "boost": s[3],
+        return {"step": self.step, "loss": s[0], "ap": s[1], "ap_orig": s[2], "boost": s[3], "nce": s[4], "ap_sign": s[5],
                 "anchors": int(n_anchor), "lr": self.opt.param_groups[0]["lr"]}
 
     # -- validation -----------------------------------------------------------------------------
     def validate(self) -> dict | None:
+        """Validation MMA and relative gain of the current network on synthetic HPatches.
+
+        Keys ``val_mma{3,5}_{overall,illumination,viewpoint}_{raw,enh}`` and ``val_rg{3,5}_<split>``
+        (in %), the points of the learning curve.
+        """
         if not self.cfg.val or self.rank != 0:
             return None
         from ..api import Enhancer
         from ..data.hpatches import synthesize
-        from ..eval.hpatches import evaluate
+        from ..eval.hpatches import SPLITS, evaluate
         from ..methods import Method
 
         root = self.out / "val_hpatches"
@@ -202,16 +218,24 @@ class Trainer:
             synthesize(self.cfg.val, root, seed=self.cfg.seed)
         enh = Enhancer.from_model(self.model.eval(), self.device)
         ext = {"orb": "orb", "sift": "sift"}[self.cfg.preset]
+        n = VAL_FEATURES[ext]
         try:
-            res = evaluate(root, [Method(ext, ext, n_features=None),
-                                  Method(f"{ext}+descpp", ext, enhancer=enh)],
+            res = evaluate(root, [Method(ext, ext, n_features=n),
+                                  Method(f"{ext}+descpp", ext, enhancer=enh, n_features=n)],
                            cache_dir=self.out / "val_cache", progress=False,
                            max_sequences=self.cfg.val_sequences)
         finally:
             self.model.train()
-        i3 = res["thresholds"].index(3)
-        return {f"val_mma3_{m.replace('+descpp', '_enh')}": r["mma"]["overall"][i3]
-                for m, r in res["methods"].items()}
+        raw, new = res["methods"][ext]["mma"], res["methods"][f"{ext}+descpp"]["mma"]
+        out = {}
+        for t in (3, 5):
+            i = res["thresholds"].index(t)
+            for split in SPLITS:
+                out[f"val_mma{t}_{split}_raw"] = raw[split][i]
+                out[f"val_mma{t}_{split}_enh"] = new[split][i]
+                out[f"val_rg{t}_{split}"] = 100.0 * (new[split][i] / raw[split][i] - 1.0) \
+                    if res["n_pairs"][split] and raw[split][i] else None
+        return out
 
     # -- the loop -------------------------------------------------------------------------------
     def fit(self, resume: bool = False) -> dict:
@@ -230,8 +254,13 @@ class Trainer:
         bar = tqdm(total=last_step, initial=self.step, disable=self.rank != 0, desc="train")
         record: dict = {}
         t0 = time.time()
+        if self.step == 0 and self.cfg.val:  # the curve starts at the untrained network
+            start = {"step": 0, "pairs_seen": 0, **(self.validate() or {})}
+            if log is not None:
+                log.write(json.dumps(start) + "\n")
         while self.step < last_step:
             record = self.train_step()
+            record["pairs_seen"] = self.step * self.cfg.batch_size
             record["elapsed_s"] = time.time() - t0
             if self.step % self.steps_per_epoch == 0 or self.step == last_step:
                 record.update(self.validate() or {})
@@ -259,14 +288,14 @@ class Trainer:
         return record
 
     def keep_if_best(self, record: dict):
-        """Save ``OUT/best.safetensors`` when the enhanced validation MMA@3 is the best so far."""
-        val = next((v for k, v in record.items() if k.startswith("val_mma3_") and k.endswith("_enh")), None)
+        """Save ``OUT/best.safetensors`` when the enhanced validation MMA@5 (overall) is the best so far."""
+        val = record.get(SELECT_ON)
         if val is None or (self.best_val is not None and val <= self.best_val):
             return
         self.best_val = val
         record["best"] = True
         save_weights(self.model, self.out / "best.safetensors",
-                     {"steps": str(self.step), "data": self.cfg.data, "val_mma3": f"{val:.6f}"})
+                     {"steps": str(self.step), "data": self.cfg.data, SELECT_ON: f"{val:.6f}"})
 
     def replicas_identical(self) -> bool:
         """Whether every process holds bit-identical parameters (data-parallel sanity check)."""

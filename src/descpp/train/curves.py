@@ -1,0 +1,112 @@
+"""Learning curves: validation gain and training AP ratio against training pairs seen, runs side by side."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+SPLITS = ("overall", "illumination", "viewpoint")
+
+
+def read_run(run: str | Path) -> list[dict]:
+    """The records of ``RUN/metrics.jsonl`` (a resumed run may repeat steps: the last one wins)."""
+    path = Path(run) / "metrics.jsonl"
+    if not path.is_file():
+        raise FileNotFoundError(f"no metrics.jsonl in {run}")
+    by_step: dict[int, dict] = {}
+    for line in path.read_text().splitlines():
+        if line.strip():
+            r = json.loads(line)
+            by_step.setdefault(r["step"], {}).update(r)
+    return [by_step[s] for s in sorted(by_step)]
+
+
+def curve(records: list[dict], window: int = 25) -> dict:
+    """Validation points and windowed training AP ratios of one run.
+
+    ``validation``: list of ``{pairs, step, rg3_<split>, rg5_<split>, mma5_overall_enh}``.
+    ``ap_ratio``: list of ``{pairs, ratio}``, the ratio of summed AP (binarised output for ORB)
+    to summed AP of the raw descriptors over ``window`` steps.
+    """
+    val = []
+    for r in records:
+        if "val_rg5_overall" in r:
+            point = {"step": r["step"], "pairs": r.get("pairs_seen", 0)}
+            for t in (3, 5):
+                for s in SPLITS:
+                    point[f"rg{t}_{s}"] = r.get(f"val_rg{t}_{s}")
+            point["mma5_overall_enh"] = r.get("val_mma5_overall_enh")
+            val.append(point)
+    train = [r for r in records if "ap" in r]
+    ratio = []
+    for i in range(0, len(train) - window + 1, window):
+        chunk = train[i:i + window]
+        ap = sum(r.get("ap_sign", r["ap"]) for r in chunk)
+        ap0 = sum(r["ap_orig"] for r in chunk)
+        ratio.append({"pairs": chunk[-1].get("pairs_seen", chunk[-1]["step"]), "ratio": ap / ap0 if ap0 else None})
+    return {"validation": val, "ap_ratio": ratio}
+
+
+def plot_curves(runs: dict[str, dict], out: str | Path, title: str = "Desc++ learning curves"):
+    """Three panels: validation RG@5 overall, per half (i / v), and the training AP ratio."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(16, 4.5))
+    for k, (name, c) in enumerate(runs.items()):
+        color = f"C{k}"
+        v = c["validation"]
+        x = [max(p["pairs"], 1) for p in v]
+        axes[0].plot(x, [p["rg5_overall"] for p in v], "o-", color=color, label=name)
+        axes[1].plot(x, [p["rg5_illumination"] for p in v], "o-", color=color, label=f"{name} (i)")
+        axes[1].plot(x, [p["rg5_viewpoint"] for p in v], "s--", color=color, label=f"{name} (v)")
+        r = c["ap_ratio"]
+        axes[2].plot([p["pairs"] for p in r], [p["ratio"] for p in r], "-", color=color, label=name)
+    for ax, ylabel in zip(axes, ("validation RG@5 overall (%)", "validation RG@5 per half (%)",
+                                 "training AP ratio (enhanced / raw)")):
+        ax.set_xscale("log")
+        ax.set_xlabel("training pairs seen (step 0 drawn at 1)")
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
+        ax.axhline(1.0 if "ratio" in ylabel else 0.0, color="k", lw=0.8)
+        ax.legend(fontsize=7)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+
+
+def register(sub):
+    p = sub.add_parser("curves", help="plot learning curves of training runs side by side")
+    p.add_argument("runs", nargs="+", help="training output folders (NAME=FOLDER to label one)")
+    p.add_argument("--plot", default=None, help="write the PNG here")
+    p.add_argument("--window", type=int, default=25, help="steps per training AP ratio point")
+    p.add_argument("--json", default=None, help="write the curves as JSON ('-' for stdout)")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    runs = {}
+    for spec in args.runs:
+        name, _, folder = spec.rpartition("=") if "=" in spec else (Path(spec).name, "", spec)
+        runs[name] = curve(read_run(folder), args.window)
+    if args.plot:
+        plot_curves(runs, args.plot)
+    if args.json == "-":
+        print(json.dumps(runs, indent=2))
+        return 0
+    if args.json:
+        Path(args.json).write_text(json.dumps(runs, indent=2))
+    for name, c in runs.items():
+        best = max(c["validation"], key=lambda p: p["mma5_overall_enh"] or 0, default=None)
+        last = c["ap_ratio"][-1]["ratio"] if c["ap_ratio"] else float("nan")
+        if best is None:
+            print(f"{name}: no validation yet; AP ratio {last:.3f}")
+            continue
+        print(f"{name}: {len(c['validation'])} validations; best at {best['pairs']} pairs: RG@5 "
+              + " / ".join(f"{best[f'rg5_{s}']:+.1f} %" if best[f'rg5_{s}'] is not None else "-" for s in SPLITS)
+              + f" (all / i / v); training AP ratio now {last:.3f}")
+    return 0
