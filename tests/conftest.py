@@ -8,6 +8,18 @@ SHARED = Path(os.environ.get("DESCPP_SHARED", Path(__file__).resolve().parents[1
 ANCHORS = SHARED / "anchors"
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _private_descpp_home(tmp_path_factory):
+    """Keep the tests' caches (fetched weights, the measured dtype choice) out of the user's."""
+    old = os.environ.get("DESCPP_HOME")
+    os.environ["DESCPP_HOME"] = str(tmp_path_factory.mktemp("descpp_home"))
+    yield
+    if old is None:
+        os.environ.pop("DESCPP_HOME", None)
+    else:
+        os.environ["DESCPP_HOME"] = old
+
+
 @pytest.fixture(scope="session")
 def anchors():
     ckpt, ref = ANCHORS / "DescPP_SIFT.pt", ANCHORS / "descpp_sift_parity.npz"

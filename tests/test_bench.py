@@ -23,3 +23,22 @@ def test_bench_json_schema(tmp_path, capsys):
     assert [p["n_features"] for p in res["pipeline"]] == [1000, 2000]
     assert (tmp_path / "b.png").stat().st_size > 1000
     assert "| mamba-afts | fp32 |" in (tmp_path / "b.md").read_text()
+
+
+def test_train_throughput_reports_pairs_per_second():
+    from descpp.train.throughput import train_throughput
+
+    for preset in ("orb", "sift"):
+        r = train_throughput(preset, n=64, batch=2, repeats=1)
+        assert r["pairs_per_s"] > 0 and r["step_s"] > 0 and r["batch"] == 2
+
+
+def test_synthetic_views_have_their_correspondences():
+    import numpy as np
+
+    from descpp.config import get_config
+    from descpp.train.throughput import synthetic_views
+
+    (_, _), (_, _), lab_ab, lab_ba = synthetic_views(get_config("orb"), 50, np.random.default_rng(1))
+    assert len(lab_ab.anchors) == 50 and len(lab_ba.anchors) == 50
+    assert (lab_ab.pos.sum(1) >= 1).all()

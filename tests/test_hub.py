@@ -163,3 +163,12 @@ def test_weights_list_json(cache, capsys):
     assert rows["authors-orb"]["cached"] is False
     assert rows["authors-orb"]["url"].endswith(f"{hub.AUTHORS_COMMIT}/weights/DescPP_ORB.pt")
     assert rows["authors-orb"]["path"].startswith(str(cache))
+
+
+def test_eval_method_accepts_registry_names(cache):
+    from descpp.methods import parse_method
+
+    m = parse_method("sift+descpp:authors")
+    assert m.weights == "authors" and m.enhanced
+    with pytest.raises(FileNotFoundError, match="weights file not found"):
+        parse_method("orb+descpp:authors-nothing")

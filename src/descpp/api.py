@@ -9,6 +9,7 @@ from typing import Any, Mapping
 import numpy as np
 import torch
 
+from .autotune import choose_dtype
 from .binary import pack_bits, unpack_bits
 from .config import ModelConfig
 from .model import DescPP
@@ -52,16 +53,6 @@ def _merge_stored(stored: ModelConfig, preset: str, overrides: dict, path) -> Mo
     return stored.replace(**runtime) if runtime else stored
 
 
-def default_dtype(device: torch.device) -> str:
-    """bf16 where the CPU multiplies bf16 natively (AMX or AVX512-BF16), fp32 elsewhere."""
-    if device.type != "cpu":
-        return "fp32"
-    cpu = torch.cpu
-    native = getattr(cpu, "_is_amx_tile_supported", lambda: False)() or \
-        getattr(cpu, "_is_avx512_bf16_supported", lambda: False)()
-    return "bf16" if native else "fp32"
-
-
 def normalize_keypoints(xy: np.ndarray, image_size) -> np.ndarray:
     """SuperGlue-style ``(p - c) / (0.7 * max(W, H))`` with ``c = (W/2, H/2)``, in float32."""
     w, h = float(image_size[0]), float(image_size[1])
@@ -87,7 +78,8 @@ class Enhancer:
             initialisation when this version ships none).
         device: torch device; default CUDA when available, else CPU.
         dtype: ``"fp32"``, ``"bf16"`` (bf16 matmuls; the scan, LayerNorms and softmaxes stay fp32)
-            or ``"auto"``: bf16 on CPUs with native bf16 matmuls (AMX / AVX512-BF16), else fp32.
+            or ``"auto"``: fp32, except on CPUs with native bf16 matmuls (AMX / AVX512-BF16) where
+            bf16 measures faster for this network (timed once, cached; see :mod:`descpp.autotune`).
     """
 
     def __init__(self, preset: str = "orb", weights: str | Path | None = "default",
@@ -100,9 +92,9 @@ class Enhancer:
             "cuda" if torch.cuda.is_available() else "cpu")
         if dtype not in ("fp32", "bf16", "auto"):
             raise ValueError(f"dtype must be 'fp32', 'bf16' or 'auto', got {dtype!r}")
-        self.dtype = default_dtype(self.device) if dtype == "auto" else dtype
         self.model = load_model(preset, weights, **overrides).to(self.device)
         self.config = self.model.config
+        self.dtype = choose_dtype(self.model, self.device) if dtype == "auto" else dtype
 
     @classmethod
     def from_model(cls, model: DescPP, device=None, dtype: str = "fp32") -> "Enhancer":
@@ -110,7 +102,7 @@ class Enhancer:
         self = cls.__new__(cls)
         self.model, self.config, self.trained = model, model.config, True
         self.device = torch.device(device) if device is not None else next(model.parameters()).device
-        self.dtype = default_dtype(self.device) if dtype == "auto" else dtype
+        self.dtype = choose_dtype(model, self.device) if dtype == "auto" else dtype
         return self
 
     def prepare(self, features: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

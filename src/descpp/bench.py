@@ -231,6 +231,9 @@ def register(sub):
     p.add_argument("--warmup", type=int, default=3)
     p.add_argument("--device", default=None)
     p.add_argument("--no-pipeline", action="store_true")
+    p.add_argument("--train", action="store_true",
+                   help="training-step throughput (pairs/s) of the ORB and SIFT presets instead")
+    p.add_argument("--train-n", type=int, default=1024, help="keypoints per view for --train")
     p.add_argument("--json", default=None, help="write results JSON ('-' for stdout)")
     p.add_argument("--markdown", default=None)
     p.add_argument("--plot", default=None)
@@ -238,6 +241,8 @@ def register(sub):
 
 
 def run(args) -> int:
+    if args.train:
+        return run_train(args)
     blocks = tuple(args.block or BLOCKS)
     if "aft" not in blocks:
         blocks = blocks + ("aft",)  # ratios are measured against the AFT-only block
@@ -248,4 +253,16 @@ def run(args) -> int:
     from .cli import emit_results
 
     emit_results(res, table, args.json, args.markdown, plot, args.plot)
+    return 0
+
+
+def run_train(args) -> int:
+    from .cli import emit_results
+    from .train.throughput import markdown, train_throughput
+
+    device = torch.device(args.device or ("cuda" if torch.cuda.is_available() else "cpu"))
+    rows = [train_throughput(preset, args.train_n, dt, repeats=max(1, args.repeats // 3), device=device)
+            for preset in ("orb", "sift") for dt in (args.dtype or ("fp32",))]
+    res = {"device": device_description(device), "train": rows}
+    emit_results(res, f"Device: {res['device']}\n\n" + markdown(rows), args.json, args.markdown)
     return 0

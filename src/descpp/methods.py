@@ -42,6 +42,10 @@ class Method:
             path = default_weights_path(self.preset)
             if path is None:
                 return None
+        elif _registry_name(path, self.preset):
+            from .hub import cached_path, get_entry
+
+            path = cached_path(get_entry(_registry_name(path, self.preset)))
         digest = hashlib.sha1(Path(path).read_bytes()).hexdigest()[:12]
         return f"{key}+descpp-{digest}"
 
@@ -64,8 +68,16 @@ class Method:
         return extractor, enhancer
 
 
+def _registry_name(weights: str, preset: str) -> str | None:
+    """``authors`` -> ``authors-<preset>``; a name of ``descpp weights list`` as is; else None."""
+    from .hub import REGISTRY
+
+    name = f"authors-{preset}" if weights == "authors" else weights
+    return name if name in REGISTRY else None
+
+
 def parse_method(spec: str, n_features: int | None = None) -> Method:
-    """Parse ``<extractor>[+descpp[:<weights>]]``."""
+    """Parse ``<extractor>[+descpp[:<weights>]]``; weights: a file, ``authors`` or a registry name."""
     base, plus, rest = spec.partition("+")
     if base not in EXTRACTOR_PRESET:
         raise ValueError(f"unknown extractor {base!r} in method {spec!r}; "
@@ -77,6 +89,6 @@ def parse_method(spec: str, n_features: int | None = None) -> Method:
         raise ValueError(f"method {spec!r}: expected '<extractor>+descpp[:<weights>]'")
     if colon and not weights:
         raise ValueError(f"method {spec!r}: empty weights path after ':'")
-    if colon and not Path(weights).is_file():
+    if colon and not Path(weights).is_file() and not _registry_name(weights, EXTRACTOR_PRESET[base]):
         raise FileNotFoundError(f"method {spec!r}: weights file not found: {weights}")
     return Method(spec, base, weights if colon else "default", n_features=n_features)

@@ -12,16 +12,11 @@ import numpy as np
 import torch
 import torch.distributed as dist
 
-from ..api import load_model, prepare_inputs
-from ..model.descpp import straight_through_sign
+from ..api import load_model
 from ..weights import save_weights
 from .config import TrainConfig
-from .loss import booster_terms, make_labels, pair_ap, pair_nce
-
-
-# Validation keypoints per image: the evaluation's (ORB-SLAM2-style ORB at 3000, SIFT's default).
-VAL_FEATURES = {"orb": 3000, "sift": None}
-SELECT_ON = "val_mma5_overall_enh"  # the record key that picks best.safetensors
+from .objective import STAT_KEYS, pair_inputs, pair_objective
+from .validation import SELECT_ON, validate
 
 
 def lr_factor(step: int, warmup: int, total: int, min_ratio: float) -> float:
@@ -50,19 +45,6 @@ def make_dataset(cfg: TrainConfig, cache_dir: Path):
                             seed=cfg.seed, allow_pickle=cfg.megadepth_allow_pickle)
         return ds, len(ds)
     raise ValueError(f"--data must be 'homography:DIR' or 'megadepth:ROOT', got {cfg.data!r}")
-
-
-def _views(pair, config):
-    """Network inputs of both views in Z-order and the ground-truth labels of both directions."""
-    da, ga, pa = prepare_inputs(config, pair.feats_a)
-    db, gb, pb = prepare_inputs(config, pair.feats_b)
-    wab, vab = pair.warp_ab()
-    wba, vba = pair.warp_ba()
-    t = torch.from_numpy
-    kpa, kpb = t(pair.feats_a["keypoints"][pa]).float(), t(pair.feats_b["keypoints"][pb]).float()
-    lab_ab = make_labels(t(wab[pa]), t(vab[pa]), kpb)
-    lab_ba = make_labels(t(wba[pb]), t(vba[pb]), kpa)
-    return (t(da), t(ga)), (t(db), t(gb)), lab_ab, lab_ba
 
 
 class Trainer:
@@ -152,7 +134,7 @@ class Trainer:
 
     def train_step(self) -> dict:
         cfg, model = self.cfg, self.model
-        pairs = [_views(self.get_pair(i, self.step), model.config) for i in self.pair_indices(self.step)]
+        pairs = [pair_inputs(self.get_pair(i, self.step), model.config) for i in self.pair_indices(self.step)]
         pairs = [p for p in pairs if len(p[2].anchors) + len(p[3].anchors) > 0]  # views sharing no keypoint
         n_anchor = torch.tensor([float(sum(len(p[2].anchors) + len(p[3].anchors) for p in pairs))])
         if self.world > 1:
@@ -161,32 +143,10 @@ class Trainer:
         for g in self.opt.param_groups:
             g["lr"] = cfg.lr * lr_factor(self.step, cfg.warmup_steps, self.total_steps, cfg.min_lr_ratio)
         self.opt.zero_grad(set_to_none=False)
-        sums = torch.zeros(6, dtype=torch.float64)  # loss, AP enhanced, AP original, boost, NCE, AP binarised
-        for (da, ga), (db, gb), lab_ab, lab_ba in pairs:
-            da, ga, db, gb = (x.to(self.device) for x in (da, ga, db, gb))
-            ctx = torch.autocast(self.device.type, dtype=torch.bfloat16) if cfg.bf16 else _Null()
-            with ctx:
-                ea, eb = model(da, ga).float(), model(db, gb).float()
-            if self.binary and cfg.binary_loss == "ste":
-                ea, eb = straight_through_sign(ea), straight_through_sign(eb)
-            loss = ea.new_zeros(())
-            for (x, y, ox, oy), lab in (((ea, eb, da, db), lab_ab), ((eb, ea, db, da), lab_ba)):
-                if len(lab.anchors) == 0:
-                    continue
-                lab = type(lab)(*(v.to(self.device) for v in (lab.anchors, lab.pos, lab.neg)))
-                ap_e = pair_ap(x, y, lab, self.binary, cfg.loss_bins)
-                with torch.no_grad():
-                    ap_o = pair_ap(ox, oy, lab, self.binary, cfg.loss_bins)
-                    ap_h = pair_ap(x.sign(), y.sign(), lab, True, cfg.loss_bins) \
-                        if self.binary and cfg.binary_loss == "tanh" else ap_e
-                ap_term, boost = booster_terms(ap_e, ap_o)
-                loss = loss + ap_term.sum() + cfg.boost_weight * boost.sum()
-                nce = pair_nce(x, y, lab, self.binary, cfg.nce_temperature).sum() if cfg.nce_weight else \
-                    loss.new_zeros(())
-                loss = loss + cfg.nce_weight * nce
-                sums += torch.tensor([0.0, ap_e.sum().item(), ap_o.sum().item(), boost.sum().item(),
-                                      nce.item(), ap_h.sum().item()], dtype=torch.float64)
-            sums[0] += loss.item()
+        sums = torch.zeros(len(STAT_KEYS) + 1, dtype=torch.float64)  # loss, then STAT_KEYS
+        for views in pairs:
+            loss, stats = pair_objective(model, views, cfg, self.device)
+            sums += torch.tensor([loss.item(), *(stats[k] for k in STAT_KEYS)], dtype=torch.float64)
             if loss.requires_grad:  # a pair whose views share no keypoint adds nothing
                 (loss / denom).backward()
         if self.world > 1:
@@ -196,46 +156,17 @@ class Trainer:
         self.opt.step()
         self.step += 1
         s = (sums / denom).tolist()
-        return {"step": self.step, "loss": s[0], "ap": s[1], "ap_orig": s[2], "boost": s[3], "nce": s[4], "ap_sign": s[5],
+        return {"step": self.step, "loss": s[0], **dict(zip(STAT_KEYS, s[1:])),
                 "anchors": int(n_anchor), "lr": self.opt.param_groups[0]["lr"]}
 
     # -- validation -----------------------------------------------------------------------------
     def validate(self) -> dict | None:
-        """Validation MMA and relative gain of the current network on synthetic HPatches.
-
-        Keys ``val_mma{3,5}_{overall,illumination,viewpoint}_{raw,enh}`` and ``val_rg{3,5}_<split>``
-        (in %), the points of the learning curve.
-        """
         if not self.cfg.val or self.rank != 0:
             return None
-        from ..api import Enhancer
-        from ..data.hpatches import synthesize
-        from ..eval.hpatches import SPLITS, evaluate
-        from ..methods import Method
-
-        root = self.out / "val_hpatches"
-        if not root.is_dir():
-            synthesize(self.cfg.val, root, seed=self.cfg.seed)
-        enh = Enhancer.from_model(self.model.eval(), self.device)
-        ext = {"orb": "orb", "sift": "sift"}[self.cfg.preset]
-        n = VAL_FEATURES[ext]
         try:
-            res = evaluate(root, [Method(ext, ext, n_features=n),
-                                  Method(f"{ext}+descpp", ext, enhancer=enh, n_features=n)],
-                           cache_dir=self.out / "val_cache", progress=False,
-                           max_sequences=self.cfg.val_sequences)
+            return validate(self.model.eval(), self.cfg, self.out, self.device)
         finally:
             self.model.train()
-        raw, new = res["methods"][ext]["mma"], res["methods"][f"{ext}+descpp"]["mma"]
-        out = {}
-        for t in (3, 5):
-            i = res["thresholds"].index(t)
-            for split in SPLITS:
-                out[f"val_mma{t}_{split}_raw"] = raw[split][i]
-                out[f"val_mma{t}_{split}_enh"] = new[split][i]
-                out[f"val_rg{t}_{split}"] = 100.0 * (new[split][i] / raw[split][i] - 1.0) \
-                    if res["n_pairs"][split] and raw[split][i] else None
-        return out
 
     # -- the loop -------------------------------------------------------------------------------
     def fit(self, resume: bool = False) -> dict:
@@ -258,6 +189,7 @@ class Trainer:
             start = {"step": 0, "pairs_seen": 0, **(self.validate() or {})}
             if log is not None:
                 log.write(json.dumps(start) + "\n")
+                log.flush()
         while self.step < last_step:
             record = self.train_step()
             record["pairs_seen"] = self.step * self.cfg.batch_size
@@ -308,11 +240,3 @@ class Trainer:
         everyone = [torch.zeros_like(mine) for _ in range(self.world)]
         dist.all_gather(everyone, mine)
         return all(torch.equal(everyone[0], e) for e in everyone)
-
-
-class _Null:
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return False

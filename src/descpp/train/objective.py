@@ -1,0 +1,65 @@
+"""One training pair's network inputs and loss: the FastAP booster (the paper's) plus the optional
+softmax term, for both directions of the pair."""
+from __future__ import annotations
+
+from contextlib import nullcontext
+
+import torch
+
+from ..api import prepare_inputs
+from ..model.descpp import straight_through_sign
+from .loss import Labels, booster_terms, make_labels, pair_ap, pair_nce
+
+# Per-anchor sums a pair reports (divide by the anchor count for means): AP of the enhanced
+# descriptors as trained, of the raw ones, booster term, softmax term, AP of the binarised output.
+STAT_KEYS = ("ap", "ap_orig", "boost", "nce", "ap_sign")
+
+
+def pair_inputs(pair, config):
+    """Network inputs of both views in Z-order and the labels of both directions.
+
+    Returns ``((desc_a, geo_a), (desc_b, geo_b), labels_ab, labels_ba)``: (N, D) / (N, G) float
+    tensors and :class:`~descpp.train.loss.Labels` with anchors in the Z-ordered rows.
+    """
+    da, ga, pa = prepare_inputs(config, pair.feats_a)
+    db, gb, pb = prepare_inputs(config, pair.feats_b)
+    wab, vab = pair.warp_ab()
+    wba, vba = pair.warp_ba()
+    t = torch.from_numpy
+    kpa, kpb = t(pair.feats_a["keypoints"][pa]).float(), t(pair.feats_b["keypoints"][pb]).float()
+    lab_ab = make_labels(t(wab[pa]), t(vab[pa]), kpb)
+    lab_ba = make_labels(t(wba[pb]), t(vba[pb]), kpa)
+    return (t(da), t(ga)), (t(db), t(gb)), lab_ab, lab_ba
+
+
+def pair_objective(model, views, cfg, device) -> tuple[torch.Tensor, dict[str, float]]:
+    """Summed per-anchor loss of one pair (both directions) and its :data:`STAT_KEYS` sums.
+
+    ``cfg`` is a :class:`~descpp.train.config.TrainConfig` (loss options, bf16 autocast).
+    """
+    (da, ga), (db, gb), lab_ab, lab_ba = views
+    da, ga, db, gb = (x.to(device) for x in (da, ga, db, gb))
+    binary = model.config.binary
+    ctx = torch.autocast(device.type, dtype=torch.bfloat16) if cfg.bf16 else nullcontext()
+    with ctx:
+        ea, eb = model(da, ga).float(), model(db, gb).float()
+    if binary and cfg.binary_loss == "ste":
+        ea, eb = straight_through_sign(ea), straight_through_sign(eb)
+    loss = ea.new_zeros(())
+    stats = dict.fromkeys(STAT_KEYS, 0.0)
+    for (x, y, ox, oy), lab in (((ea, eb, da, db), lab_ab), ((eb, ea, db, da), lab_ba)):
+        if len(lab.anchors) == 0:
+            continue
+        lab = Labels(*(v.to(device) for v in (lab.anchors, lab.pos, lab.neg)))
+        ap_e = pair_ap(x, y, lab, binary, cfg.loss_bins)
+        with torch.no_grad():
+            ap_o = pair_ap(ox, oy, lab, binary, cfg.loss_bins)
+            ap_s = pair_ap(x.sign(), y.sign(), lab, True, cfg.loss_bins) \
+                if binary and cfg.binary_loss == "tanh" else ap_e
+        ap_term, boost = booster_terms(ap_e, ap_o)
+        loss = loss + ap_term.sum() + cfg.boost_weight * boost.sum()
+        nce = pair_nce(x, y, lab, binary, cfg.nce_temperature).sum() if cfg.nce_weight else loss.new_zeros(())
+        loss = loss + cfg.nce_weight * nce
+        for k, v in zip(STAT_KEYS, (ap_e.sum(), ap_o.sum(), boost.sum(), nce, ap_s.sum())):
+            stats[k] += float(v.detach())
+    return loss, stats
