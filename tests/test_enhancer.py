@@ -117,3 +117,26 @@ def test_cv2_keypoint_round_trip(astronaut):
     assert np.allclose([k.pt for k in back], [k.pt for k in kps])
     assert [k.angle for k in back] == pytest.approx([k.angle for k in kps], abs=1e-3)
     assert np.array_equal(d, desc)
+
+
+@pytest.mark.parametrize("preset,block", [("orb", "mamba-afts"), ("sift", "mamba-afts"), ("orb", "transformer")])
+def test_padded_batch_changes_no_output(preset, block):
+    """Images of different N in one padded, masked forward give each image's own result."""
+    enh = Enhancer.from_model(random_model(preset, block=block), "cpu", dtype="fp32")
+    feats = [random_features(n, preset, seed=n) for n in (300, 120, 0, 7)]
+    many = enh.enhance_many(feats)
+    for f, m in zip(feats, many):
+        one = enh.enhance(f)
+        if preset == "orb":
+            assert np.array_equal(one["descriptors"], m["descriptors"])
+        else:
+            np.testing.assert_allclose(one["descriptors"], m["descriptors"], atol=1e-5)
+    model = enh.model
+    d = torch.randn(2, 50, model.config.descriptor_dim)
+    k = torch.randn(2, 50, len(model.config.geometry))
+    mask = torch.ones(2, 50, dtype=torch.bool)
+    mask[1, 30:] = False
+    with torch.no_grad():
+        padded = model(d, k, mask)
+        alone = model(d[1:, :30], k[1:, :30])
+    torch.testing.assert_close(padded[1, :30], alone[0], atol=1e-5, rtol=1e-5)

@@ -111,22 +111,47 @@ class Enhancer:
 
     # -- inference ------------------------------------------------------------------------------
     @torch.inference_mode()
-    def run(self, desc: np.ndarray, geo: np.ndarray) -> np.ndarray:
-        """The network on prepared inputs: (N, D), (N, G) -> (N, D) float32 (Z-order kept)."""
-        if len(desc) == 0:
-            return np.zeros((0, self.config.descriptor_dim), np.float32)
+    def run(self, desc: np.ndarray, geo: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
+        """The network on prepared inputs: (N, D), (N, G) -> (N, D) float32 (Z-order kept), or
+        padded batches (B, N, D), (B, N, G) with a (B, N) ``mask`` of real rows."""
+        if desc.shape[-2] == 0:
+            return np.zeros((*desc.shape[:-1], self.config.descriptor_dim), np.float32)
         d = torch.from_numpy(np.ascontiguousarray(desc)).to(self.device)
         k = torch.from_numpy(np.ascontiguousarray(geo)).to(self.device)
+        m = None if mask is None else torch.from_numpy(mask).to(self.device)
         ctx = torch.autocast(self.device.type, dtype=torch.bfloat16) if self.dtype == "bf16" \
             else nullcontext()
         with ctx:
-            out = self.model(d, k)
+            out = self.model(d, k, m)
         return out.float().cpu().numpy()
 
     def enhance(self, features: Mapping[str, Any]) -> dict[str, Any]:
         """Enhanced copy of ``features``; see the class docstring."""
         desc, geo, perm = self.prepare(features)
-        out = self.run(desc, geo)[inverse_permutation(perm)]
+        return self._finish(features, self.run(desc, geo), perm)
+
+    def enhance_many(self, features_list: list[Mapping[str, Any]]) -> list[dict[str, Any]]:
+        """:meth:`enhance` of several images (e.g. the two views of a stereo frame) in one forward.
+
+        The images are padded at the end to the largest N and masked (AFT/attention ignore the
+        padding; the causal Mamba scan never sees it), so each result equals its own
+        :meth:`enhance` up to float rounding.
+        """
+        prepared = [self.prepare(f) for f in features_list]
+        n_max = max((len(d) for d, _, _ in prepared), default=0)
+        if len(prepared) < 2 or n_max == 0:
+            return [self.enhance(f) for f in features_list]
+        b, dim, g = len(prepared), self.config.descriptor_dim, prepared[0][1].shape[1]
+        desc, geo = np.zeros((b, n_max, dim), np.float32), np.zeros((b, n_max, g), np.float32)
+        mask = np.zeros((b, n_max), bool)
+        for i, (d, k, _) in enumerate(prepared):
+            desc[i, :len(d)], geo[i, :len(d)], mask[i, :len(d)] = d, k, True
+        out = self.run(desc, geo, mask)
+        return [self._finish(f, out[i, :len(p[0])], p[2]) for i, (f, p) in enumerate(zip(features_list, prepared))]
+
+    def _finish(self, features: Mapping[str, Any], out: np.ndarray, perm: np.ndarray) -> dict[str, Any]:
+        """Undo the Z-order of the network output (N, D) and restore the caller's format."""
+        out = out[inverse_permutation(perm)]
         raw = features["descriptors"]
         if self.config.binary:
             enhanced = pack_bits(out)

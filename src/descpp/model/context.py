@@ -25,8 +25,11 @@ class AFTSimple(nn.Module):
         self.proj = nn.Linear(dim, dim)
         self.layer_norm = nn.LayerNorm(dim, eps=EPS)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        weights = torch.softmax(self.key(x), dim=1)                # over the N keypoints
+    def forward(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+        key = self.key(x)
+        if mask is not None:  # padded rows take no part in the context
+            key = key.masked_fill(~mask[..., None], float("-inf"))
+        weights = torch.softmax(key, dim=1)                        # over the N keypoints
         context = (weights * self.value(x)).sum(dim=1, keepdim=True)
         y = self.proj(torch.sigmoid(self.query(x)) * context)
         return self.layer_norm(y + x)
@@ -44,9 +47,9 @@ class MambaAFTMixer(Mamba):
         self.aft = AFTSimple(dim)
         self.fuse_score = nn.Linear(2 * dim, 2)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        aft_out = self.aft(x)
-        mamba_out = super().forward(x)
+    def forward(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+        aft_out = self.aft(x, mask)
+        mamba_out = super().forward(x)  # causal: padding at the end cannot reach real rows
         gate = torch.softmax(self.fuse_score(torch.cat([aft_out, mamba_out], dim=-1)), dim=-1)
         return gate[..., :1] * aft_out + gate[..., 1:] * mamba_out
 
@@ -58,8 +61,9 @@ class MultiHeadSelfAttention(nn.Module):
         super().__init__()
         self.attn = nn.MultiheadAttention(dim, num_heads, batch_first=True)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.attn(x, x, x, need_weights=False)[0]
+    def forward(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+        pad = None if mask is None else ~mask
+        return self.attn(x, x, x, key_padding_mask=pad, need_weights=False)[0]
 
 
 class FeedForward(nn.Module):
@@ -95,9 +99,10 @@ class ContextLayer(nn.Module):
         self.norm1 = nn.LayerNorm(dim, eps=EPS)
         self.ffn = FeedForward(dim)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
         mixer = getattr(self, self.mixer_name)
-        return self.ffn(self.norm1(self.dropout(mixer(x)) + x))
+        out = mixer(x) if self.mixer_name == "mamba" else mixer(x, mask)  # Mamba alone is causal
+        return self.ffn(self.norm1(self.dropout(out) + x))
 
 
 class ContextStack(nn.Module):
@@ -105,7 +110,7 @@ class ContextStack(nn.Module):
         super().__init__()
         self.layers = nn.ModuleList(layers)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
         for layer in self.layers:
-            x = layer(x)
+            x = layer(x, mask)
         return x

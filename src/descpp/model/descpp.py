@@ -22,6 +22,9 @@ class DescPP(nn.Module):
     Args of ``forward``:
         descriptors: (N, D) or (B, N, D) float, ±1 for binary presets.
         keypoints: (N, G) or (B, N, G) normalised geometry, rows already in Z-order.
+        mask: optional (B, N) bool, True for real rows: images of different N padded *at the end*
+            to one batch (the padded rows' outputs are meaningless; the real rows' equal those of
+            an unpadded forward).
     Returns (same leading shape, D): tanh values for binary presets (binarise with
     :func:`straight_through_sign` or ``>= 0``), unit vectors for float presets.
     """
@@ -71,7 +74,8 @@ class DescPP(nn.Module):
         self.final_proj.weight.copy_(torch.eye(self.final_proj.in_features))
         self.final_proj.bias.zero_()
 
-    def forward(self, descriptors: torch.Tensor, keypoints: torch.Tensor) -> torch.Tensor:
+    def forward(self, descriptors: torch.Tensor, keypoints: torch.Tensor,
+                mask: torch.Tensor | None = None) -> torch.Tensor:
         squeeze = descriptors.dim() == 2
         if squeeze:
             descriptors, keypoints = descriptors[None], keypoints[None]
@@ -80,7 +84,7 @@ class DescPP(nn.Module):
             return out[0] if squeeze else out
         x = self.denc(descriptors) + self.kenc(keypoints)
         x = self.layer_norm(self.dropout(x))
-        x = self.final_proj(self.attn_proj(x)).float()  # the output activation runs in fp32
+        x = self.final_proj(self.attn_proj(x, mask)).float()  # the output activation runs in fp32
         x = torch.tanh(x) if self.config.binary else F.normalize(x, dim=-1)
         return x[0] if squeeze else x
 
