@@ -103,3 +103,21 @@ def test_nce_ignores_the_ignore_band():
                            binary=False, temperature=0.1)
     assert with_ignored.item() < as_negative.item()
     assert as_negative.item() > np.log(2) - 1e-4  # a negative identical to the positive halves it
+
+
+def test_unmatched_rows_are_found_and_pushed_away_without_collapse():
+    from descpp.train.loss import unmatched_nce
+
+    warped = torch.tensor([[10.0, 10.0], [100.0, 100.0], [50.0, 52.0]])
+    cands = torch.tensor([[10.0, 11.0], [58.0, 52.0]])  # row 2: 8 px from a candidate, in the ignore band
+    lab = make_labels(warped, torch.ones(3, dtype=torch.bool), cands)
+    assert lab.anchors.tolist() == [0] and lab.unmatched.tolist() == [1]
+    torch.manual_seed(0)
+    b = torch.randn(2, 256).sign()
+    a = torch.randn(3, 256).sign()
+    far = unmatched_nce(a, b, lab, binary=True, temperature=0.05, margin=0.3)
+    a_near = a.clone()
+    a_near[1] = b[0]  # the unmatched keypoint copies a candidate: a sure wrong mutual match
+    near = unmatched_nce(a_near, b, lab, binary=True, temperature=0.05, margin=0.3)
+    collapsed = unmatched_nce(torch.ones(3, 256), torch.ones(2, 256), lab, binary=True, temperature=0.05, margin=0.3)
+    assert far.shape == (1,) and 0 <= far.item() < 0.1 < near.item() <= collapsed.item()

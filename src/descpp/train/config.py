@@ -31,6 +31,8 @@ class TrainConfig:
                                     # (loss on the tanh values: a bit's move towards flipping shows)
     nce_weight: float = 0.0         # weight of the softmax term over the other view (0: the paper's loss)
     nce_temperature: float = 0.05
+    unmatched_weight: float = 0.0   # weight of the term for keypoints without a correspondence
+    unmatched_margin: float = 0.3   # similarity (a.b / D for ORB, cosine for float) they must stay below
     bf16: bool = False
     resample: bool = False          # new random views every epoch (re-extracts features)
     motion_blur: bool = False

@@ -16,12 +16,18 @@ class Labels:
     """Anchor/candidate labels of one direction of a pair.
 
     ``anchors`` (A,) rows of the anchor set that have at least one positive; ``pos`` / ``neg``
-    (A, M) boolean masks over the candidate set (neither = ignored).
+    (A, M) boolean masks over the candidate set (neither = ignored); ``unmatched`` (U,) rows that
+    have no correspondence at all (every candidate a negative): the keypoints that can only form
+    wrong mutual matches.
     """
 
     anchors: torch.Tensor
     pos: torch.Tensor
     neg: torch.Tensor
+    unmatched: torch.Tensor | None = None
+
+    def to(self, device) -> "Labels":
+        return Labels(*(None if v is None else v.to(device) for v in (self.anchors, self.pos, self.neg, self.unmatched)))
 
 
 def make_labels(warped: torch.Tensor, valid: torch.Tensor, candidates: torch.Tensor,
@@ -37,12 +43,13 @@ def make_labels(warped: torch.Tensor, valid: torch.Tensor, candidates: torch.Ten
     """
     if len(warped) == 0 or len(candidates) == 0:
         empty = torch.zeros(0, len(candidates), dtype=torch.bool, device=candidates.device)
-        return Labels(torch.zeros(0, dtype=torch.long, device=candidates.device), empty, empty)
+        none = torch.zeros(0, dtype=torch.long, device=candidates.device)
+        return Labels(none, empty, empty, none)
     dist = (warped[:, None, :] - candidates[None, :, :]).abs().amax(-1)
     pos = (dist <= pos_px) & valid[:, None]
     neg = (dist >= neg_px) | ~valid[:, None]
     keep = pos.any(1).nonzero().squeeze(1)
-    return Labels(keep, pos[keep], neg[keep])
+    return Labels(keep, pos[keep], neg[keep], neg.all(1).nonzero().squeeze(1))
 
 
 def descriptor_distances(a: torch.Tensor, b: torch.Tensor, binary: bool) -> tuple[torch.Tensor, float]:
@@ -113,6 +120,27 @@ def pair_nce(desc_a: torch.Tensor, desc_b: torch.Tensor, labels: Labels, binary:
     all_ = torch.where(keep, logits, neg_inf).logsumexp(1)
     pos = torch.where(labels.pos, logits, neg_inf).logsumexp(1)
     return all_ - pos
+
+
+def unmatched_nce(desc_a: torch.Tensor, desc_b: torch.Tensor, labels: Labels, binary: bool,
+                  temperature: float, margin: float) -> torch.Tensor:
+    """Per-row loss of the keypoints without a correspondence: (U,).
+
+    A virtual "no match" candidate of similarity ``margin`` competes with every real candidate:
+    ``logsumexp([margin, s_1, ..., s_M] / temperature) - margin / temperature`` >= 0, near 0 once
+    every candidate is clearly below ``margin``. It pushes such keypoints away from all of the
+    other view, so that they stop forming wrong mutual matches. Its trivial solutions would need
+    every cross-view similarity low, which the positives' terms forbid; collapsed descriptors
+    (all similarities 1) are its largest value, not a minimum.
+    """
+    if labels.unmatched is None or len(labels.unmatched) == 0:
+        return desc_a.new_zeros(0)
+    a = desc_a[labels.unmatched]
+    sim = a @ desc_b.t()
+    if binary:
+        sim = sim / a.shape[1]
+    logits = torch.cat([sim.new_full((len(a), 1), margin), sim], dim=1) / temperature
+    return logits.logsumexp(1) - margin / temperature
 
 
 def booster_terms(ap_enh: torch.Tensor, ap_orig: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

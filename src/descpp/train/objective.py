@@ -8,11 +8,11 @@ import torch
 
 from ..api import prepare_inputs
 from ..model.descpp import straight_through_sign
-from .loss import Labels, booster_terms, make_labels, pair_ap, pair_nce
+from .loss import booster_terms, make_labels, pair_ap, pair_nce, unmatched_nce
 
 # Per-anchor sums a pair reports (divide by the anchor count for means): AP of the enhanced
 # descriptors as trained, of the raw ones, booster term, softmax term, AP of the binarised output.
-STAT_KEYS = ("ap", "ap_orig", "boost", "nce", "ap_sign")
+STAT_KEYS = ("ap", "ap_orig", "boost", "nce", "ap_sign", "unmatched")
 
 
 def pair_inputs(pair, config):
@@ -48,9 +48,13 @@ def pair_objective(model, views, cfg, device) -> tuple[torch.Tensor, dict[str, f
     loss = ea.new_zeros(())
     stats = dict.fromkeys(STAT_KEYS, 0.0)
     for (x, y, ox, oy), lab in (((ea, eb, da, db), lab_ab), ((eb, ea, db, da), lab_ba)):
+        lab = lab.to(device)
+        if cfg.unmatched_weight:
+            un = unmatched_nce(x, y, lab, binary, cfg.nce_temperature, cfg.unmatched_margin).sum()
+            loss = loss + cfg.unmatched_weight * un
+            stats["unmatched"] += float(un.detach())
         if len(lab.anchors) == 0:
             continue
-        lab = Labels(*(v.to(device) for v in (lab.anchors, lab.pos, lab.neg)))
         ap_e = pair_ap(x, y, lab, binary, cfg.loss_bins)
         with torch.no_grad():
             ap_o = pair_ap(ox, oy, lab, binary, cfg.loss_bins)
