@@ -2,7 +2,9 @@
 
 ``ROOT/scene_info/<scene>.npz`` holds ``image_paths``, ``depth_paths`` (relative to ROOT),
 ``intrinsics`` (3x3 each), ``poses`` (4x4 world-to-camera), ``overlap_matrix`` and
-``points3D_id_to_2D`` (per image: SfM point id -> pixel). Depth maps are HDF5 files with a
+``points3D_id_to_2D`` (per image: SfM point id -> pixel), or the same pickle-free as three flat
+arrays ``points_image``, ``points_id``, ``points_xy`` (descpp's synthetic scenes, see
+:mod:`descpp.data.synth_megadepth`). Depth maps are HDF5 files with a
 ``/depth`` dataset. The published files store lists of dicts, which numpy can only read by
 unpickling: pass ``allow_pickle=True`` only for files from a source you trust.
 
@@ -149,7 +151,7 @@ class MegaDepthPairs:
         name, i, j = self.pairs(epoch_key)[index]
         s = self.scenes[name]
         rng = np.random.default_rng([self.seed, epoch_key, index])
-        pts_i, pts_j = s["points3D_id_to_2D"][i], s["points3D_id_to_2D"][j]
+        pts_i, pts_j = _points_of(s, i), _points_of(s, j)
         common = sorted(set(pts_i) & set(pts_j))
         if not common:
             raise ValueError(f"{name}: images {i} and {j} share no SfM point")
@@ -160,3 +162,11 @@ class MegaDepthPairs:
             self._extractor = get_extractor(self.extractor_name)
         return DepthPair(_cap(self._extractor(img_a), self.max_keypoints),
                          _cap(self._extractor(img_b), self.max_keypoints), (view_a, view_b), self.crop)
+
+
+def _points_of(scene: dict, k: int) -> dict:
+    """SfM point id -> (x, y) pixel of image ``k``, from either scene_info representation."""
+    if "points3D_id_to_2D" in scene:
+        return scene["points3D_id_to_2D"][k]
+    sel = scene["points_image"] == k
+    return {int(i): xy for i, xy in zip(scene["points_id"][sel], scene["points_xy"][sel])}

@@ -32,6 +32,15 @@ def register(sub):
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--max-side", type=int, default=640)
     s.set_defaults(func=run_synth)
+    sm = dsub.add_parser("synth-megadepth", help="render multi-view scenes with depth in MegaDepth's layout")
+    sm.add_argument("--images", required=True, help="folder of photos used as textures")
+    sm.add_argument("--out", required=True)
+    sm.add_argument("--scenes", type=int, default=8)
+    sm.add_argument("--views", type=int, default=12)
+    sm.add_argument("--size", default="640x480", help="W x H")
+    sm.add_argument("--illumination", type=float, default=1.0, help="per-view photometric change, 0..1")
+    sm.add_argument("--seed", type=int, default=0)
+    sm.set_defaults(func=run_synth_megadepth)
     g = dsub.add_parser("gather", help="collect training photos from installed Debian packages")
     g.add_argument("--out", required=True, help="training folder to fill")
     g.add_argument("--package", action="append", default=None,
@@ -95,6 +104,16 @@ def run_synth(args) -> int:
 
     written = synthesize(args.images, args.out, seed=args.seed, max_side=args.max_side)
     print(f"wrote {len(written)} sequences to {args.out}")
+    return 0
+
+
+def run_synth_megadepth(args) -> int:
+    from ..data.synth_megadepth import synthesize_megadepth
+
+    w, h = (int(v) for v in args.size.lower().split("x"))
+    files = synthesize_megadepth(args.images, args.out, args.scenes, args.views, (w, h),
+                                 illumination=args.illumination, seed=args.seed)
+    print(f"wrote {len(files)} scenes to {args.out} (train with --data megadepth:{args.out})")
     return 0
 
 
