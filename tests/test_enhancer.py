@@ -124,7 +124,7 @@ def test_padded_batch_changes_no_output(preset, block):
     """Images of different N in one padded, masked forward give each image's own result."""
     enh = Enhancer.from_model(random_model(preset, block=block), "cpu", dtype="fp32")
     feats = [random_features(n, preset, seed=n) for n in (300, 120, 0, 7)]
-    many = enh.enhance_many(feats)
+    many = enh.enhance_many(feats, batch=True)
     for f, m in zip(feats, many):
         one = enh.enhance(f)
         if preset == "orb":

@@ -156,3 +156,14 @@ def test_vocabulary_round_trip_and_loader_checks(tmp_path):
     bad.write_text("3 2 0 0\n5 1 " + " ".join(["0"] * 32) + " 0.5\n")
     with pytest.raises(ValueError, match="parent"):
         load_text(bad)
+
+
+def test_summary_table_marks_runs_that_lost_tracking():
+    from descpp.slam.evaluate import summary_table
+
+    rec = dict(ate_rmse=[0.1, 4.3], ate_mean=2.2, ate_std=2.1, tmp_mean=88.0, tmp_std=1.0, tracked_fraction=0.75,
+               tracked_fraction_runs=[1.0, 0.5], failed_runs=1, reliable=False, time_per_frame_ms={})
+    good = dict(rec, tracked_fraction=1.0, failed_runs=0, reliable=True)
+    table = summary_table({"sequences": {"corridor": {"methods": {"orb": rec, "orb+descpp": good}}}})
+    lines = [line for line in table.splitlines() if line.startswith("| corridor")]
+    assert "FAILED: 1 of 2 runs" in lines[0] and "FAILED" not in lines[1]

@@ -130,17 +130,21 @@ class Enhancer:
         desc, geo, perm = self.prepare(features)
         return self._finish(features, self.run(desc, geo), perm)
 
-    def enhance_many(self, features_list: list[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    def enhance_many(self, features_list: list[Mapping[str, Any]], batch: bool | None = None) -> list[dict[str, Any]]:
         """:meth:`enhance` of several images (e.g. the two views of a stereo frame) in one forward.
 
-        The images are padded at the end to the largest N and masked (AFT/attention ignore the
-        padding; the causal Mamba scan never sees it), so each result equals its own
-        :meth:`enhance` up to float rounding.
+        On CUDA (or with ``batch=True``) the images are padded at the end to the largest N and
+        masked (AFT/attention ignore the padding; the causal Mamba scan never sees it), so each
+        result equals its own :meth:`enhance` up to float rounding. On CPU one call per image is
+        as fast (two ORB images of ~1000 keypoints, Sapphire Rapids, 1 thread: fp32 429 ms as two
+        calls vs 468 ms batched, bf16 308 vs 304 ms), so ``batch=None`` batches on CUDA only.
         """
+        if batch is None:
+            batch = self.device.type == "cuda"
         prepared = [self.prepare(f) for f in features_list]
         n_max = max((len(d) for d, _, _ in prepared), default=0)
-        if len(prepared) < 2 or n_max == 0:
-            return [self.enhance(f) for f in features_list]
+        if not batch or len(prepared) < 2 or n_max == 0:
+            return [self._finish(f, self.run(d, k), p) for f, (d, k, p) in zip(features_list, prepared)]
         b, dim, g = len(prepared), self.config.descriptor_dim, prepared[0][1].shape[1]
         desc, geo = np.zeros((b, n_max, dim), np.float32), np.zeros((b, n_max, g), np.float32)
         mask = np.zeros((b, n_max), bool)

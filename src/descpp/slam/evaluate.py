@@ -10,6 +10,10 @@ from .trajectory import ate_rmse
 from .vo import VOConfig, run_sequence
 
 
+# A run that tracks fewer frames than this measures nothing with its ATE: it is flagged, never averaged in silently.
+MIN_TRACKED = 0.95
+
+
 def evaluate_sequences(sequences, methods, runs: int = 5, noise: float = 2.0, n_features: int = 1000,
                        max_frames: int | None = None, tum_dir=None, progress: bool = True) -> dict:
     from tqdm import tqdm
@@ -54,6 +58,8 @@ def evaluate_sequences(sequences, methods, runs: int = 5, noise: float = 2.0, n_
             rec.update(ate_mean=float(a.mean()), ate_std=float(a.std()),
                        tmp_mean=float(np.mean(rec["tmp_mean_runs"])), tmp_std=float(np.std(rec["tmp_mean_runs"])),
                        tracked_fraction=float(np.mean(rec["tracked_fraction_runs"])),
+                       failed_runs=int(sum(f < MIN_TRACKED for f in rec["tracked_fraction_runs"])),
+                       reliable=bool(min(rec["tracked_fraction_runs"]) >= MIN_TRACKED),
                        time_per_frame_ms={k: float(np.median(v)) for k, v in rec["times_ms"].items()})
     # Flat view per method, pooled over sequences, as the schema asks.
     out["methods"] = {}
@@ -66,14 +72,17 @@ def evaluate_sequences(sequences, methods, runs: int = 5, noise: float = 2.0, n_
 
 
 def summary_table(res: dict) -> str:
-    lines = ["| sequence | method | ATE RMSE [m] mean ± std | TMP mean ± std | tracked | ms/frame (extract / enhance / stereo / track / BA) |",
+    lines = [f"Runs tracking under {MIN_TRACKED:.0%} of the frames are marked FAILED: their ATE measures nothing.\n",
+             "| sequence | method | ATE RMSE [m] mean ± std | TMP mean ± std | tracked | ms/frame (extract / enhance / stereo / track / BA) |",
              "|---|---|---|---|---|---|"]
     for name, entry in res["sequences"].items():
         for m, r in entry["methods"].items():
             t = r["time_per_frame_ms"]
             times = " / ".join(f"{t.get(k, 0):.0f}" for k in ("extract", "enhance", "stereo", "track", "local_ba"))
             lines.append(f"| {name} | {m} | {r['ate_mean']:.4f} ± {r['ate_std']:.4f} | "
-                         f"{r['tmp_mean']:.1f} ± {r['tmp_std']:.1f} | {100 * r['tracked_fraction']:.0f} % | {times} |")
+                         f"{r['tmp_mean']:.1f} ± {r['tmp_std']:.1f} | {100 * r['tracked_fraction']:.0f} %"
+                         + ("" if r.get("reliable", True) else f" (FAILED: {r['failed_runs']} of {len(r['ate_rmse'])} runs)")
+                         + f" | {times} |")
     return "\n".join(lines)
 
 

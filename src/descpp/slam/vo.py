@@ -79,7 +79,7 @@ class StereoVO:
         fl, fr = self.extractor(left), self.extractor(right)
         t1 = time.perf_counter()
         if self.enhancer is not None:
-            fl, fr = self.enhancer.enhance(fl), self.enhancer.enhance(fr)
+            fl, fr = self.enhancer.enhance_many([fl, fr])  # one padded forward where that is faster
         t2 = time.perf_counter()
         ur = self.stereo_match(fl, fr, left, right)
         times.update(extract=t1 - t0, enhance=t2 - t1, stereo=time.perf_counter() - t2)
