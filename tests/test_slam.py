@@ -167,3 +167,17 @@ def test_summary_table_marks_runs_that_lost_tracking():
     table = summary_table({"sequences": {"corridor": {"methods": {"orb": rec, "orb+descpp": good}}}})
     lines = [line for line in table.splitlines() if line.startswith("| corridor")]
     assert "FAILED: 1 of 2 runs" in lines[0] and "FAILED" not in lines[1]
+
+
+@pytest.mark.parametrize("scene", ["room", "corridor", "street"])
+def test_every_view_a_real_camera_could_see(scene):
+    """Every pixel of every frame hits geometry and the camera keeps its distance from surfaces."""
+    K = np.array([[47.5, 0, 31.5], [0, 47.5, 23.5], [0, 0, 1]])  # the default camera at 1/8 size
+    tex = [np.full((8, 8), 100, np.float32)] * 9
+    for n in (60, 150):
+        for low in (False, True):
+            quads = scene_quads(scene, low_texture=low)
+            for T in trajectory(scene, n):
+                depth = render(quads, tex, K, (64, 48), T)[1]
+                assert np.isfinite(depth).all()
+                assert depth.min() > 0.5

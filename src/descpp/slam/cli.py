@@ -24,7 +24,13 @@ def run_synth(args) -> int:
     out = synthesize_stereo(args.images, args.out, args.scene, args.frames, illumination=args.illumination,
                             low_texture=args.low_texture, noise=args.noise, motion_blur=args.motion_blur,
                             seed=args.seed)
-    print(f"wrote {args.frames} stereo frames to {out} (KITTI layout)")
+    import numpy as np
+
+    tex = np.loadtxt(out / "texture.txt", ndmin=2)
+    weak = int((tex[:, 0] < 100).sum())
+    print(f"wrote {args.frames} stereo frames to {out} (KITTI layout); texture per frame (texture.txt): "
+          f"FAST corners min {tex[:, 0].min():.0f} / median {np.median(tex[:, 0]):.0f}, "
+          f"{weak} frame(s) under 100 corners" + (" (--low-texture stretch)" if args.low_texture else ""))
     return 0
 
 

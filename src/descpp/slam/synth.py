@@ -35,18 +35,19 @@ def scene_quads(scene: str, low_texture: bool = False) -> list[Quad]:
         return [_q((-5, 1.5, -4), X, Z, 10, 8, 0), _q((-5, -1.5, -4), X, Z, 10, 8, 1),
                 _q((-5, -1.5, 4), X, Y, 10, 3, 2), _q((-5, -1.5, -4), X, Y, 10, 3, 3),
                 _q((-5, -1.5, -4), Z, Y, 8, 3, 4), _q((5, -1.5, -4), Z, Y, 8, 3, 5)]
-    if scene == "corridor":  # 3 m wide, along +z then a right turn along +x
+    if scene == "corridor":  # 3 m wide: 19.5 m along +z, then a right turn into 18.5 m along +x
         lt = -1 if low_texture else 2
-        return [_q((-1.5, -1.5, -2), Z, Y, 8, 3, 0), _q((-1.5, -1.5, 6), Z, Y, 6, 3, lt),
-                _q((-1.5, -1.5, 12), Z, Y, 8, 3, 0),
-                _q((1.5, -1.5, -2), Z, Y, 8, 3, 1), _q((1.5, -1.5, 6), Z, Y, 6, 3, lt),
-                _q((1.5, -1.5, 12), Z, Y, 5, 3, 1),
-                _q((-1.5, -1.5, 20), X, Y, 21.5, 3, 3), _q((1.5, -1.5, 17), X, Y, 18.5, 3, 4),
-                _q((-1.5, -1.5, -2), X, Y, 3, 3, 5), _q((20, -1.5, 17), Z, Y, 3, 3, 5),
-                _q((-1.5, 1.5, -2), X, Z, 3, 22, 6), _q((1.5, 1.5, 17), X, Z, 18.5, 3, 6),
-                _q((-1.5, -1.5, -2), X, Z, 3, 22, 7), _q((1.5, -1.5, 17), X, Z, 18.5, 3, 7)]
-    if scene == "street":  # facades on both sides, 12 m apart
-        quads = [_q((-6, 1.6, -5), X, Z, 12, 70, 6)]
+        return [_q((-1.5, -1.5, -2), Z, Y, 8, 3, 0), _q((-1.5, -1.5, 6), Z, Y, 6, 3, lt),   # left wall
+                _q((-1.5, -1.5, 12), Z, Y, 5.5, 3, 0),
+                _q((1.5, -1.5, -2), Z, Y, 8, 3, 1), _q((1.5, -1.5, 6), Z, Y, 6, 3, lt),     # right wall,
+                _q((1.5, -1.5, 12), Z, Y, 2.5, 3, 1),                                        # open at the turn
+                _q((-1.5, -1.5, 17.5), X, Y, 21.5, 3, 3), _q((1.5, -1.5, 14.5), X, Y, 18.5, 3, 4),
+                _q((-1.5, -1.5, -2), X, Y, 3, 3, 5), _q((20, -1.5, 14.5), Z, Y, 3, 3, 5),  # end caps
+                _q((-1.5, 1.5, -2), X, Z, 3, 19.5, 6), _q((1.5, 1.5, 14.5), X, Z, 18.5, 3, 6),  # floor
+                _q((-1.5, -1.5, -2), X, Z, 3, 19.5, 7), _q((1.5, -1.5, 14.5), X, Z, 18.5, 3, 7)]  # ceiling
+    if scene == "street":  # facades on both sides, 12 m apart, closed by the sky and two far ends
+        quads = [_q((-6, 1.6, -5), X, Z, 12, 70, 6), _q((-6, -8, -5), X, Z, 12, 70, -1),
+                 _q((-6, -8, -5), X, Y, 12, 9.6, 7), _q((-6, -8, 65), X, Y, 12, 9.6, 7)]
         for k, z in enumerate(range(-5, 65, 10)):
             quads.append(_q((-6, -8, z), Z, Y, 10, 9.6, k % 6))
             quads.append(_q((6, -8, z), Z, Y, 10, 9.6, (k + 3) % 6))
@@ -111,7 +112,8 @@ def render(quads, textures, K, size, c2w) -> tuple[np.ndarray, np.ndarray]:
         hit = c + t[..., None] * rays
         a = (hit - q.origin) @ q.u
         b = (hit - q.origin) @ q.v
-        ok = (t > 1e-3) & (t < best) & (a >= 0) & (a <= q.size[0]) & (b >= 0) & (b <= q.size[1])
+        eps = 1e-6  # adjacent quads share edges: no cracks from rounding along them
+        ok = (t > 1e-3) & (t < best) & (a >= -eps) & (a <= q.size[0] + eps) & (b >= -eps) & (b <= q.size[1] + eps)
         if not ok.any():
             continue
         tex = textures[q.texture]
@@ -162,6 +164,7 @@ def synthesize_stereo(images_dir, out, scene: str = "corridor", n_frames: int = 
     rng = np.random.default_rng(seed)
     offset = np.eye(4)
     offset[0, 3] = baseline
+    texture_rows = []
     for i, T in enumerate(poses):
         gain = 1.0 + illumination * 0.6 * np.sin(2 * np.pi * i / 60.0)
         gamma = np.exp(illumination * 0.5 * np.sin(2 * np.pi * i / 45.0 + 1.0))
@@ -174,7 +177,10 @@ def synthesize_stereo(images_dir, out, scene: str = "corridor", n_frames: int = 
                 img = render(quads, textures, K, size, pose)[0]
             img = 255.0 * np.clip(img / 255.0 * gain, 0, 1) ** gamma
             img = img + rng.normal(0, noise, img.shape)
-            cv2.imwrite(str(out / cam / f"{i:06d}.png"), np.clip(img + 0.5, 0, 255).astype(np.uint8))
+            img = np.clip(img + 0.5, 0, 255).astype(np.uint8)
+            cv2.imwrite(str(out / cam / f"{i:06d}.png"), img)
+            if cam == "image_0":
+                texture_rows.append(frame_texture(img))
     P0 = np.hstack([K, np.zeros((3, 1))])
     P1 = P0.copy()
     P1[0, 3] = -focal * baseline
@@ -182,7 +188,19 @@ def synthesize_stereo(images_dir, out, scene: str = "corridor", n_frames: int = 
     (out / "calib.txt").write_text("\n".join(calib) + "\n")
     np.savetxt(out / "times.txt", np.arange(n_frames) / fps, fmt="%.6e")
     np.savetxt(out / "poses.txt", poses[:, :3, :].reshape(n_frames, 12), fmt="%.9e")
+    np.savetxt(out / "texture.txt", np.array(texture_rows), fmt=["%d", "%.4f"],
+               header="per left frame: FAST corners (threshold 20), fraction of pixels with gradient > 8 grey levels")
     return out
+
+
+def frame_texture(grey: np.ndarray) -> tuple[int, float]:
+    """How much texture a frame has: FAST corners and the fraction of pixels with a clear gradient."""
+    import cv2
+
+    corners = len(cv2.FastFeatureDetector_create(20).detect(grey))
+    gx = cv2.Sobel(grey, cv2.CV_32F, 1, 0, ksize=3) / 8
+    gy = cv2.Sobel(grey, cv2.CV_32F, 0, 1, ksize=3) / 8
+    return corners, float((np.hypot(gx, gy) > 8).mean())
 
 
 def _interp(a: np.ndarray, b: np.ndarray, f: float) -> np.ndarray:
