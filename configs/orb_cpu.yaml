@@ -1,23 +1,23 @@
-# The run that produced src/descpp/weights/orb.safetensors (2-core CPU, two threads, fp32).
-# The authors' defaults, except a shorter schedule that fits a CPU (batch 8, 50 warm-up steps, fresh
-# random views every epoch), a finer FastAP histogram and no dropout: the previous run with the
-# paper's 10 bins and dropout 0.1 reached val MMA@3 0.648 at best (raw 0.655), this one 0.654.
-# The shipped file is the best validation epoch (best.safetensors), not the last step.
+# The run behind src/descpp/weights/orb.safetensors (runs/orb/ste_lr0.001): 2-core Intel Sapphire
+# Rapids, one thread, a second run (SIFT) beside it, bf16 autocast (AMX). The paper's loss (FastAP +
+# booster) from the identity start; see the README's equal-compute table for what else was tried.
 preset: orb
 lr: 0.001
 weight_decay: 0.01
 warmup_steps: 50
 min_lr_ratio: 0.01
-batch_size: 8
-epochs: 9
-pairs_per_epoch: 400
+batch_size: 4
+epochs: 8
+pairs_per_epoch: 600    # one validation every 150 steps
 seed: 42
-crop: 512
-max_keypoints: 2048
-loss_bins: 40           # FastAP histogram bins (the paper: 10); finer bins separate close negatives
+crop: 384
+max_keypoints: 1024
+identity_fraction: 0.5  # photometric-only pairs, as HPatches' illumination half and consecutive SLAM frames
+loss_bins: 40           # FastAP histogram bins (the paper: 10)
+boost_weight: 1.0
 dropout: 0.0
-bf16: false          # bf16 autocast only pays on CPUs with AMX/AVX512-BF16 (the AMD EPYC these weights were trained on has neither)
-checkpoint_every: 10
-resample: true          # new random views every epoch (a fixed pool is memorised)
-val_sequences: 8
-threads: 2
+bf16: true              # only where the CPU multiplies bf16 natively (AMX / AVX512-BF16); false elsewhere
+checkpoint_every: 20
+resample: true          # new random views every epoch
+val_sequences: 64
+threads: 1

@@ -124,3 +124,11 @@ def test_two_process_data_parallel_keeps_replicas_identical(photo_dir, tmp_path)
     log = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
     assert log[-1]["replicas_identical"] is True
     assert [r["step"] for r in log[:-1]] == [1, 2]
+
+
+@pytest.mark.parametrize("preset", ["orb", "sift"])
+def test_shipped_training_configs_parse(preset):
+    from pathlib import Path
+
+    cfg = TrainConfig.from_yaml(Path(__file__).resolve().parents[1] / "configs" / f"{preset}_cpu.yaml")
+    assert cfg.preset == preset and cfg.identity_fraction == 0.5 and cfg.boost_weight == 1.0
