@@ -1,0 +1,48 @@
+"""Gathering training photos: reserved and evaluation images never get in, helpers and duplicates are skipped."""
+import cv2
+import numpy as np
+import pytest
+
+from descpp.data.gather import gather, package_files, split_holdout
+from descpp.data.images import read_image, skimage_data_dir
+
+
+def _photo(seed, size=(320, 400)):
+    rng = np.random.default_rng(seed)
+    img = cv2.resize(rng.integers(0, 256, (size[0] // 8, size[1] // 8, 3), dtype=np.uint8), size[::-1],
+                     interpolation=cv2.INTER_CUBIC)
+    return cv2.GaussianBlur(img, (0, 0), 1.0)
+
+
+def test_gather_keeps_photos_and_skips_everything_else(tmp_path):
+    src = tmp_path / "src"
+    src.mkdir()
+    for k in range(3):
+        cv2.imwrite(str(src / f"photo{k}.png"), _photo(k))
+    cv2.imwrite(str(src / "photo0_copy.jpg"), _photo(0))  # the same content recompressed
+    astronaut = cv2.cvtColor(read_image(skimage_data_dir() / "astronaut.png"), cv2.COLOR_RGB2BGR)
+    cv2.imwrite(str(src / "nice_portrait.jpg"), cv2.resize(astronaut, (300, 300)))  # an evaluation photo
+    cv2.imwrite(str(src / "graf1.png"), _photo(7))                                   # reserved by name
+    normal = np.zeros((300, 300, 3), np.uint8)
+    normal[..., 0], normal[..., 1], normal[..., 2] = 255, 128, 128                   # BGR: a normal map
+    normal[::7] = (230, 120, 140)
+    cv2.imwrite(str(src / "wall.png"), normal)
+    cv2.imwrite(str(src / "wall_spec.png"), _photo(8))                               # helper by name
+    cv2.imwrite(str(src / "tiny.png"), _photo(9, (100, 120)))
+    report = gather(sorted(src.iterdir()), tmp_path / "out", progress=False)
+    assert len(report.kept) == 3
+    assert report.skipped == {"duplicate": 1, "evaluation photo": 1, "reserved": 1, "helper map (content)": 1,
+                              "helper map (name)": 1, "too small": 1}
+    again = gather(sorted(src.iterdir()), tmp_path / "out", progress=False)  # idempotent names
+    assert sorted(again.kept) == sorted(report.kept)
+    held = split_holdout(tmp_path / "out", tmp_path / "val", 1)
+    assert len(held) == 1 and len(list((tmp_path / "out").iterdir())) == 2
+    with pytest.raises(ValueError, match="cannot hold out"):
+        split_holdout(tmp_path / "out", tmp_path / "val", 5)
+
+
+def test_reserved_packages_are_refused():
+    with pytest.raises(ValueError, match="reserved for independent evaluation"):
+        package_files("gnome-backgrounds")
+    with pytest.raises((ValueError, RuntimeError), match="not installed|dpkg"):
+        package_files("descpp-no-such-package")
