@@ -181,3 +181,42 @@ def test_every_view_a_real_camera_could_see(scene):
                 depth = render(quads, tex, K, (64, 48), T)[1]
                 assert np.isfinite(depth).all()
                 assert depth.min() > 0.5
+
+
+def test_vo_starts_a_new_map_when_lost_and_tracks_again(corridor):
+    """Ten frames, five black ones, then the camera is 4.5 m further on (the map is out of sight):
+    tracking is lost, a new map starts at the first usable frame, and the rest is tracked."""
+    from descpp.slam.evaluate import segment_ate
+    from descpp.slam.vo import StereoVO
+
+    seq = load_kitti(corridor)
+    vo = StereoVO(seq.K, seq.baseline)
+    frames = list(range(10)) + [None] * 5 + list(range(60, 72))
+    res, gt = [], []
+    for j, i in enumerate(frames):
+        left, right = seq.frame(9 if i is None else i)
+        if i is None:
+            left, right = np.zeros_like(left), np.zeros_like(right)
+        res.append(vo.track(j, left, right))
+        gt.append(seq.gt_poses[9 if i is None else i])
+    states = [r.state for r in res]
+    assert states[10:15] == ["lost"] * 5 and states[15] == "new_map"
+    assert all(s == "ok" for s in states[16:]) and res[-1].segment == 1
+    est = np.stack([r.T_wc for r in res])
+    overall, per_segment = segment_ate(est, np.linalg.inv(seq.gt_poses[0]) @ np.stack(gt), res)
+    assert len(per_segment) == 2 and overall < 0.05
+
+
+def test_segment_ate_aligns_each_map_on_its_own():
+    from types import SimpleNamespace
+
+    from descpp.slam.evaluate import segment_ate
+
+    gt = np.tile(np.eye(4), (20, 1, 1))
+    gt[:, 0, 3] = np.linspace(0, 2, 20)
+    est = gt.copy()
+    est[10:, :3, 3] += [5.0, -1.0, 2.0]  # the second map starts somewhere else
+    res = [SimpleNamespace(segment=int(i >= 10), state="lost" if i == 9 else "ok") for i in range(20)]
+    overall, per_segment = segment_ate(est, gt, res)
+    assert overall < 1e-9 and len(per_segment) == 2 and max(per_segment) < 1e-6
+    assert ate_rmse(est, gt, use_evo=False) > 1.0  # one alignment for both would hide nothing

@@ -42,7 +42,11 @@ def evaluate_sequences(sequences, methods, runs: int = 5, noise: float = 2.0, n_
         entry = out["sequences"].setdefault(seq.name, {"frames": len(res), "methods": {}})
         rec = entry["methods"].setdefault(m, {"ate_rmse": [], "tmp_mean_runs": [], "tracked_fraction_runs": [],
                                                "times_ms": {}})
-        rec["ate_rmse"].append(ate_rmse(est, gt))
+        ate_all, ate_seg = segment_ate(est, gt, res)
+        rec["ate_rmse"].append(ate_all)
+        rec.setdefault("ate_rmse_segments_runs", []).append(ate_seg)
+        rec.setdefault("segments_runs", []).append(len(ate_seg))
+        rec.setdefault("lost_frames_runs", []).append(int((~tracked).sum()))
         rec["tmp_mean_runs"].append(float(np.mean([f.tmp for f in res[1:]])))
         rec["tracked_fraction_runs"].append(float(tracked.mean()))
         for k in res[-1].times:
@@ -59,6 +63,8 @@ def evaluate_sequences(sequences, methods, runs: int = 5, noise: float = 2.0, n_
                        tmp_mean=float(np.mean(rec["tmp_mean_runs"])), tmp_std=float(np.std(rec["tmp_mean_runs"])),
                        tracked_fraction=float(np.mean(rec["tracked_fraction_runs"])),
                        failed_runs=int(sum(f < MIN_TRACKED for f in rec["tracked_fraction_runs"])),
+                       segments_mean=float(np.mean(rec["segments_runs"])),
+                       lost_frames_mean=float(np.mean(rec["lost_frames_runs"])),
                        reliable=bool(min(rec["tracked_fraction_runs"]) >= MIN_TRACKED),
                        time_per_frame_ms={k: float(np.median(v)) for k, v in rec["times_ms"].items()})
     # Flat view per method, pooled over sequences, as the issue's schema asks.
@@ -69,6 +75,31 @@ def evaluate_sequences(sequences, methods, runs: int = 5, noise: float = 2.0, n_
                              "tmp_mean": float(np.mean([r["tmp_mean"] for r in recs])),
                              "tracked_fraction": float(np.mean([r["tracked_fraction"] for r in recs]))}
     return out
+
+
+def segment_ate(est: np.ndarray, gt: np.ndarray, results) -> tuple[float, list[float]]:
+    """ATE over all tracked frames and per map segment.
+
+    Each segment (the frames of one map, lost frames excluded) is aligned to the ground truth on
+    its own, as a multi-map system's maps are; the overall figure is the RMSE of every tracked
+    frame's error after its segment's alignment. Lost frames are not in it: they are counted apart.
+    Segments of fewer than 3 tracked frames cannot be aligned and add no error.
+    """
+    from .trajectory import umeyama
+
+    seg = np.array([f.segment for f in results])
+    ok = np.array([f.state != "lost" for f in results])
+    errors, per_segment = [], []
+    for k in np.unique(seg):
+        sel = (seg == k) & ok
+        if sel.sum() < 3:
+            continue
+        per_segment.append(ate_rmse(est[sel], gt[sel]))
+        p, q = est[sel, :3, 3], gt[sel, :3, 3]
+        R, t, _ = umeyama(p, q)
+        errors.append(((p @ R.T + t - q) ** 2).sum(1))
+    overall = float(np.sqrt(np.concatenate(errors).mean())) if errors else float("nan")
+    return overall, per_segment
 
 
 def summary_table(res: dict) -> str:
@@ -82,6 +113,7 @@ def summary_table(res: dict) -> str:
             lines.append(f"| {name} | {m} | {r['ate_mean']:.4f} ± {r['ate_std']:.4f} | "
                          f"{r['tmp_mean']:.1f} ± {r['tmp_std']:.1f} | {100 * r['tracked_fraction']:.0f} %"
                          + ("" if r.get("reliable", True) else f" (FAILED: {r['failed_runs']} of {len(r['ate_rmse'])} runs)")
+                         + (f", {r['segments_mean']:.1f} maps" if r.get("segments_mean", 1) > 1 else "")
                          + f" | {times} |")
     return "\n".join(lines)
 

@@ -36,6 +36,8 @@ class VOConfig:
     max_frames_between_keyframes: int = 10
     window: int = 5                     # keyframes in the local bundle adjustment
     min_inliers: int = 15
+    new_map_after: int = 3              # lost frames in a row before a new map starts (ORB-SLAM3's Atlas)
+    new_map_min_points: int = 100       # stereo points a frame needs to start one
 
 
 @dataclass
@@ -58,8 +60,9 @@ class FrameResult:
     index: int
     T_wc: np.ndarray
     tmp: int
-    state: str                 # "ok", "relocalised", "lost"
+    state: str                 # "ok", "relocalised", "lost", "new_map"
     times: dict
+    segment: int = 0           # which map the frame was tracked in (a new one after a loss)
 
 
 class StereoVO:
@@ -72,6 +75,8 @@ class StereoVO:
         self.T_cw: np.ndarray | None = None
         self.velocity = np.eye(4)
         self.frames_since_kf = 0
+        self.segment = 0
+        self.lost_run = 0
 
     # -- per-frame features ---------------------------------------------------------------------
     def features(self, left, right, times):
@@ -313,7 +318,7 @@ class StereoVO:
             self.T_cw = np.eye(4)
             self.add_keyframe(index, self.T_cw, feats, ur, [])
             times.update(track=time.perf_counter() - t0, local_ba=0.0)
-            return FrameResult(index, np.eye(4), 0, "ok", times)
+            return FrameResult(index, np.eye(4), 0, "ok", times, self.segment)
         prev = self.T_cw
         pred = self.velocity @ prev
         ids = self._local_point_ids()
@@ -332,6 +337,9 @@ class StereoVO:
                 state = "relocalised"
             else:
                 T, inl, state = pred, [], "lost"
+        self.lost_run = self.lost_run + 1 if state == "lost" else 0
+        if self.lost_run >= self.cfg.new_map_after and np.isfinite(ur).sum() >= self.cfg.new_map_min_points:
+            return self.start_new_map(index, pred, feats, ur, times, t0)
         self.velocity = T @ np.linalg.inv(prev) if state != "lost" else self.velocity
         self.T_cw = T
         self.frames_since_kf += 1
@@ -345,7 +353,22 @@ class StereoVO:
             self.local_bundle_adjustment()
             self.T_cw = self.keyframes[-1].T_cw
         times["local_ba"] = time.perf_counter() - t1
-        return FrameResult(index, np.linalg.inv(self.T_cw), len(inl), state, times)
+        return FrameResult(index, np.linalg.inv(self.T_cw), len(inl), state, times, self.segment)
+
+    def start_new_map(self, index, T_cw, feats, ur, times, t0) -> FrameResult:
+        """Tracking stayed lost: keep the old map aside and start a new one from this stereo frame.
+
+        The new map's frame is tied to the old one only through the last predicted pose, so its
+        trajectory is a separate segment (evaluated with its own alignment).
+        """
+        self.points, self.keyframes = {}, []
+        self.segment += 1
+        self.lost_run, self.frames_since_kf = 0, 0
+        self.velocity = np.eye(4)
+        self.T_cw = T_cw
+        self.add_keyframe(index, T_cw, feats, ur, [])
+        times.update(track=time.perf_counter() - t0, local_ba=0.0)
+        return FrameResult(index, np.linalg.inv(T_cw), 0, "new_map", times, self.segment)
 
 
 def run_sequence(seq, enhancer=None, config: VOConfig = VOConfig(), seed: int | None = None,
