@@ -1,5 +1,5 @@
-"""``descpp demo``: raw ORB against ORB + Desc++ on a synthetic HPatches built from photos that
-ship with scikit-image (never used for training)."""
+"""``descpp demo``: raw ORB and SIFT against ORB / SIFT + Desc++ (shipped weights) on a synthetic
+HPatches built from photos that ship with scikit-image (never used for training)."""
 from __future__ import annotations
 
 import json
@@ -9,10 +9,22 @@ from pathlib import Path
 def register(sub):
     p = sub.add_parser("demo", help="before/after comparison on built-in photos")
     p.add_argument("--out", default="descpp_demo", help="working folder (benchmark, cache, outputs)")
-    p.add_argument("--sift", action="store_true", help="also compare raw SIFT with SIFT + Desc++")
+    p.add_argument("--no-sift", action="store_true",
+                   help="ORB only (SIFT needs pycolmap, the 'sift' extra; skipped without it)")
     p.add_argument("--n-features", type=int, default=None)
     p.add_argument("--json", action="store_true", help="print the results JSON")
     p.set_defaults(func=run)
+
+
+def _with_sift(args) -> bool:
+    if args.no_sift:
+        return False
+    try:
+        import pycolmap  # noqa: F401  (only whether it imports)
+    except ImportError:
+        print("pycolmap is not installed (pip install 'descpp[sift]'): showing ORB only")
+        return False
+    return True
 
 
 def run(args) -> int:
@@ -30,7 +42,7 @@ def run(args) -> int:
     if not root.is_dir():
         photos = write_skimage_photos(out / "photos")
         synthesize(photos[0].parent, root, seed=0)
-    specs = ["orb", "orb+descpp"] + (["sift", "sift+descpp"] if args.sift else [])
+    specs = ["orb", "orb+descpp"] + (["sift", "sift+descpp"] if _with_sift(args) else [])
     methods = [parse_method(s, args.n_features) for s in specs]
     for m in methods:
         if m.n_features is None and m.preset == "orb":
