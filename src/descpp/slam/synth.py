@@ -126,19 +126,32 @@ def render(quads, textures, K, size, c2w) -> tuple[np.ndarray, np.ndarray]:
     return image, best  # t along rays with unit camera z: t is the depth
 
 
-def load_textures(images_dir, seed: int = 0, n: int = 8) -> list[np.ndarray]:
-    """Grey float32 textures (the last entry, index -1, is a low-texture surface)."""
+def load_textures(images_dir, seed: int = 0, n: int = 8, min_corners: int = 300) -> list[np.ndarray]:
+    """Grey float32 textures (the last entry, index -1, is a low-texture surface).
+
+    Images with fewer than ``min_corners`` FAST corners at 512 x 512 (flat graphics, gradients)
+    are passed over: low texture is what ``--low-texture`` asks for, never an accident of the folder.
+    """
     import cv2
 
     from ..data.images import list_images, read_image
 
     paths = list_images(images_dir)
     rng = np.random.default_rng(seed)
+    fast = cv2.FastFeatureDetector_create(20)
+    textured = []
+    for p in paths:
+        img = cv2.resize(cv2.cvtColor(read_image(p), cv2.COLOR_RGB2GRAY), (512, 512), interpolation=cv2.INTER_AREA)
+        if len(fast.detect(img)) >= min_corners:
+            textured.append(img.astype(np.float32))
+        if len(textured) == n:
+            break
+    if not textured:
+        raise ValueError(f"no image in {images_dir} has {min_corners} FAST corners at 512 x 512: nothing to texture with")
     out = []
     for i in range(n):
-        img = cv2.cvtColor(read_image(paths[i % len(paths)]), cv2.COLOR_RGB2GRAY)
-        img = cv2.resize(img, (512, 512), interpolation=cv2.INTER_AREA).astype(np.float32)
-        if i >= len(paths):
+        img = textured[i % len(textured)]
+        if i >= len(textured):
             img = np.rot90(img, int(rng.integers(1, 4))).copy()
         out.append(img)
     flat = cv2.GaussianBlur(out[0], (0, 0), 25)
