@@ -111,8 +111,7 @@ def main():
   (as HPatches' illumination half and consecutive SLAM frames), the rest random homographies;
   {cfg['max_keypoints']} keypoints per view; new random views every epoch.
 - Command: `{args.command or 'descpp train ... (see the comparison table)'}`
-- Objective: FastAP with {cfg['loss_bins']} bins{', booster weight ' + str(cfg['boost_weight']) if cfg['boost_weight'] else ' without the booster term'}
-  {'+ ' + str(cfg['nce_weight']) + ' x softmax term (temperature ' + str(cfg['nce_temperature']) + ')' if cfg['nce_weight'] else ''};
+- Objective: FastAP with {cfg['loss_bins']} bins{', booster weight ' + str(cfg['boost_weight']) if cfg['boost_weight'] else ' without the booster term'}{' + ' + str(cfg['nce_weight']) + ' x softmax term (temperature ' + str(cfg['nce_temperature']) + ')' if cfg['nce_weight'] else ''};
   AdamW lr {cfg['lr']:g}, {cfg['warmup_steps']} warm-up steps, cosine; batch {cfg['batch_size']} pairs;
   {'bf16 autocast' if cfg['bf16'] else 'fp32'}; identity start.
 - These weights: step {shipped_step} ({shipped_step * cfg['batch_size']} pairs), the best validation MMA@5 of the run
