@@ -83,7 +83,8 @@ def segment_ate(est: np.ndarray, gt: np.ndarray, results) -> tuple[float, list[f
     Each segment (the frames of one map, lost frames excluded) is aligned to the ground truth on
     its own, as a multi-map system's maps are; the overall figure is the RMSE of every tracked
     frame's error after its segment's alignment. Lost frames are not in it: they are counted apart.
-    Segments of fewer than 3 tracked frames cannot be aligned and add no error.
+    Segments of fewer than 3 tracked frames cannot be aligned and add no error. The alignment is
+    :func:`~descpp.slam.trajectory.umeyama` (SE(3)), which agrees with evo's (tested).
     """
     from .trajectory import umeyama
 
@@ -94,10 +95,10 @@ def segment_ate(est: np.ndarray, gt: np.ndarray, results) -> tuple[float, list[f
         sel = (seg == k) & ok
         if sel.sum() < 3:
             continue
-        per_segment.append(ate_rmse(est[sel], gt[sel]))
         p, q = est[sel, :3, 3], gt[sel, :3, 3]
-        R, t, _ = umeyama(p, q)
+        R, t, _ = umeyama(p, q)  # our own: evo refuses segments along a straight line
         errors.append(((p @ R.T + t - q) ** 2).sum(1))
+        per_segment.append(float(np.sqrt(errors[-1].mean())))
     overall = float(np.sqrt(np.concatenate(errors).mean())) if errors else float("nan")
     return overall, per_segment
 
