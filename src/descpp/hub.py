@@ -251,7 +251,8 @@ def _run_list(args) -> int:
         print(json.dumps(rows, indent=2))
     else:
         for r in rows:
-            print(f"{r['name']:20s} {str(r['preset']):11s} {'cached' if r['cached'] else '-':7s} {r['path']}")
+            status = ("shipped" if r["kind"] == "shipped" else "cached") if r["cached"] else "-"
+            print(f"{r['name']:20s} {r['preset'] or '-':11s} {status:8s} {r['path']}")
     return 0
 
 
