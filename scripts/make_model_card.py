@@ -26,8 +26,6 @@ from descpp.eval.report import markdown_table, plot_mma
 from descpp.methods import parse_method
 from descpp.train.curves import curve, plot_curves, read_run
 
-OPTIONS = ("lr", "boost_weight", "nce_weight", "nce_temperature", "binary_loss", "identity_fraction", "batch_size",
-           "max_keypoints", "crop", "loss_bins", "bf16")
 
 
 def run_config(run: Path) -> dict:
@@ -35,8 +33,19 @@ def run_config(run: Path) -> dict:
         return json.loads(f.metadata()["config"])  # what the run trained with, flags included
 
 
-def comparison_row(name: str, run: Path, at_pairs: int | None) -> str:
-    c = curve(read_run(run))
+def wall_minutes(records: list[dict]) -> float:
+    """Training wall time; ``elapsed_s`` restarts at every resume, so the segments are added up."""
+    total, prev = 0.0, 0.0
+    for r in records:
+        if "elapsed_s" not in r:
+            continue
+        if r["elapsed_s"] < prev:
+            total += prev
+        prev = r["elapsed_s"]
+    return (total + prev) / 60
+
+
+def comparison_row(name: str, run: Path, c: dict, at_pairs: int | None) -> str:
     cfg = run_config(run)
     val = [p for p in c["validation"] if p["pairs"] > 0 and (at_pairs is None or p["pairs"] <= at_pairs)]
     best = max(val, key=lambda p: p["mma5_overall_enh"], default=None)
@@ -81,14 +90,13 @@ def main():
     table = markdown_table(results)
 
     runs = {run.name: run, **{r.name: r for r in args.compare}}
+    curves = {n: curve(read_run(r)) for n, r in runs.items()}
     curves_png = weights_dir / f"curves_{preset}.png"
-    plot_curves({n: curve(read_run(r)) for n, r in runs.items()}, curves_png,
-                title=f"{preset}: validation gain and training AP ratio vs pairs seen")
+    plot_curves(curves, curves_png, title=f"{preset}: validation gain and training AP ratio vs pairs seen")
     records = read_run(run)
-    train = [r for r in records if "ap" in r]
-    wall = sum(r.get("elapsed_s", 0) for r in train[-1:])
-    shortest = min(max((p["pairs"] for p in curve(read_run(r))["validation"]), default=0) for r in runs.values())
-    rows = [comparison_row(n, r, shortest) for n, r in runs.items()]
+    wall = wall_minutes(records)
+    shortest = min(max((p["pairs"] for p in c["validation"]), default=0) for c in curves.values())
+    rows = [comparison_row(n, runs[n], c, shortest) for n, c in curves.items()]
     val_photos = len(list(Path(cfg["val"]).iterdir())) if cfg.get("val") else 0
     train_photos = len(list(Path(cfg["data"].split(":", 1)[1]).iterdir()))
 
@@ -100,7 +108,7 @@ def main():
         end = text.find("\n## `", start + len(heading))
         text = text[:start] + (text[end:] if end >= 0 else "")
     val_points = ", ".join(
-        f"{p['pairs']}: {p['rg5_overall']:+.2f} %" for p in curve(records)["validation"] if p["rg5_overall"] is not None)
+        f"{p['pairs']}: {p['rg5_overall']:+.2f} %" for p in curves[run.name]["validation"] if p["rg5_overall"] is not None)
     text += f"""
 ## `{preset}.safetensors`
 
@@ -117,7 +125,7 @@ def main():
 - These weights: step {shipped_step} ({shipped_step * cfg['batch_size']} pairs), the best validation MMA@5 of the run
   (validation RG@5 overall by pairs seen: {val_points}).
 - Machine: 2-core VM, {cfg.get('threads')} thread per run, two runs side by side; run wall time
-  {wall / 60:.0f} min. Evaluated on {device_description(torch.device('cpu'))}.
+  {wall:.0f} min. Evaluated on {device_description(torch.device('cpu'))}.
 - Learning curves (`descpp curves {' '.join(str(r) for r in runs.values())} --plot curves.png`): `curves_{preset}.png`.
 
 Equal-compute comparison (validation RG@5 all / i / v in %, best and last validation up to

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import shutil
 import sys
 import zipfile
 from dataclasses import dataclass
@@ -175,16 +176,12 @@ def _unpack(archive: Path, out: Path):
                     raise FetchError(f"{archive}: unsafe path {member!r} in the archive")
             z.extractall(tmp)
         if out.exists():
-            import shutil
-
             shutil.rmtree(out)
         os.replace(tmp, out)
     except zipfile.BadZipFile as exc:
         raise FetchError(f"{archive} is not a zip archive: {exc}") from exc
     finally:
         if tmp.exists():
-            import shutil
-
             shutil.rmtree(tmp, ignore_errors=True)
 
 

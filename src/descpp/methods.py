@@ -42,10 +42,10 @@ class Method:
             path = default_weights_path(self.preset)
             if path is None:
                 return None
-        elif _registry_name(path, self.preset):
+        elif (name := _registry_name(path, self.preset)) is not None:
             from .hub import cached_path, get_entry
 
-            path = cached_path(get_entry(_registry_name(path, self.preset)))
+            path = cached_path(get_entry(name))
         digest = hashlib.sha1(Path(path).read_bytes()).hexdigest()[:12]
         return f"{key}+descpp-{digest}"
 

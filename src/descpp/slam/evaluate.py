@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 
 from .datasets import load_sequence, write_tum
-from .trajectory import ate_rmse
+from .trajectory import umeyama
 from .vo import VOConfig, run_sequence
 
 
@@ -86,8 +86,6 @@ def segment_ate(est: np.ndarray, gt: np.ndarray, results) -> tuple[float, list[f
     Segments of fewer than 3 tracked frames cannot be aligned and add no error. The alignment is
     :func:`~descpp.slam.trajectory.umeyama` (SE(3)), which agrees with evo's (tested).
     """
-    from .trajectory import umeyama
-
     seg = np.array([f.segment for f in results])
     ok = np.array([f.state != "lost" for f in results])
     errors, per_segment = [], []

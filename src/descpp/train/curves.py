@@ -4,9 +4,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import numpy as np
-
-SPLITS = ("overall", "illumination", "viewpoint")
+from ..eval.hpatches import SPLITS
 
 
 def read_run(run: str | Path) -> list[dict]:

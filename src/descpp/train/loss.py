@@ -100,6 +100,12 @@ def pair_ap(desc_a: torch.Tensor, desc_b: torch.Tensor, labels: Labels, binary: 
     return fast_ap(dist, labels.pos, labels.neg, max_dist, bins)
 
 
+def similarity(a: torch.Tensor, b: torch.Tensor, binary: bool) -> torch.Tensor:
+    """(A, D) x (M, D) -> (A, M) similarity in [-1, 1]: ``a.b / D`` on ±1 vectors, cosine on unit ones."""
+    sim = a @ b.t()
+    return sim / a.shape[1] if binary else sim
+
+
 def pair_nce(desc_a: torch.Tensor, desc_b: torch.Tensor, labels: Labels, binary: bool,
              temperature: float) -> torch.Tensor:
     """Per-anchor softmax cross-entropy over the other view: (A,).
@@ -110,11 +116,7 @@ def pair_nce(desc_a: torch.Tensor, desc_b: torch.Tensor, labels: Labels, binary:
     minimum: identical descriptors give every candidate the same logit, i.e. the largest loss,
     ``log(#candidates / #positives)``.
     """
-    a = desc_a[labels.anchors]
-    sim = a @ desc_b.t()
-    if binary:
-        sim = sim / a.shape[1]
-    logits = sim / temperature
+    logits = similarity(desc_a[labels.anchors], desc_b, binary) / temperature
     keep = labels.pos | labels.neg
     neg_inf = torch.finfo(logits.dtype).min
     all_ = torch.where(keep, logits, neg_inf).logsumexp(1)
@@ -135,11 +137,8 @@ def unmatched_nce(desc_a: torch.Tensor, desc_b: torch.Tensor, labels: Labels, bi
     """
     if labels.unmatched is None or len(labels.unmatched) == 0:
         return desc_a.new_zeros(0)
-    a = desc_a[labels.unmatched]
-    sim = a @ desc_b.t()
-    if binary:
-        sim = sim / a.shape[1]
-    logits = torch.cat([sim.new_full((len(a), 1), margin), sim], dim=1) / temperature
+    sim = similarity(desc_a[labels.unmatched], desc_b, binary)
+    logits = torch.cat([sim.new_full((len(sim), 1), margin), sim], dim=1) / temperature
     return logits.logsumexp(1) - margin / temperature
 
 
