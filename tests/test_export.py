@@ -1,5 +1,6 @@
 import numpy as np
 import pytest
+import torch
 
 from descpp import Enhancer
 from descpp.export import compare_export, export_onnx, export_torchscript
@@ -36,10 +37,13 @@ def test_onnx_matches_pytorch_at_every_length(orb_model, tmp_path_factory):
             assert r["bit_agreement"] >= 0.999 and r["max_abs"] < 1e-4, (n, r)
 
 
-def test_torchscript_matches_pytorch_at_every_length(tmp_path):
+@pytest.mark.parametrize("scan", ["op", "chunked"])
+def test_torchscript_matches_pytorch_at_every_length(tmp_path, scan):
     for preset in ("orb", "sift"):
         model = random_model(preset, seed=1)
-        path = export_torchscript(model, tmp_path / f"{preset}.pt")
+        path = export_torchscript(model, tmp_path / f"{preset}.pt", scan=scan)
+        graph = str(torch.jit.load(str(path)).inlined_graph)
+        assert ("descpp::selective_scan" in graph) == (scan == "op")
         for n in SIZES:
             r = compare_export(model, path, "torchscript", n)
             if preset == "orb":

@@ -48,3 +48,14 @@ def test_auto_backend_and_errors():
         resolve_backend("fast", torch.device("cpu"))
     with pytest.raises(ValueError, match="mamba_ssm"):
         resolve_backend("mamba_ssm", torch.device("cpu"))
+    with pytest.raises(ValueError, match="CPU kernel only"):
+        resolve_backend("op", torch.device("cuda"))
+
+
+@pytest.mark.parametrize("length", [1, 37, 161])
+def test_registered_op_matches_reference(length):
+    """descpp::selective_scan (what TorchScript exports call; forward only) equals the reference."""
+    x = [t.detach() for t in _inputs(length)]
+    y = torch.ops.descpp.selective_scan(*x)
+    torch.testing.assert_close(y, selective_scan(*x, backend="reference"), atol=2e-5, rtol=1e-4)
+    torch.testing.assert_close(selective_scan(*x, backend="op"), y)

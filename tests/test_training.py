@@ -109,6 +109,17 @@ def test_yaml_config_and_unknown_options(tmp_path):
         TrainConfig.make(nce_temperature=0)
     with pytest.raises(ValueError, match="loss_bins"):
         TrainConfig.make(loss_bins=0)
+    with pytest.raises(ValueError, match="grad_clip"):
+        TrainConfig.make(grad_clip=0)
+
+
+def test_gradient_clipping_bounds_the_update(photo_dir, tmp_path):
+    """The step logs the gradient norm before clipping and applies a gradient of norm grad_clip."""
+    tr = Trainer(_cfg(photo_dir, tmp_path, grad_clip=1e-6, warmup_steps=1))
+    record = tr.train_step()
+    applied = torch.sqrt(sum((p.grad.double() ** 2).sum() for p in tr.model.parameters() if p.grad is not None))
+    assert record["grad_norm"] > 1e-4
+    assert float(applied) == pytest.approx(1e-6, rel=1e-3)
 
 
 @pytest.mark.slow

@@ -1,3 +1,5 @@
+// The runtime-independent half of DescppEnhancer: input checks, Z-order, the network's input
+// encoding and the packing of its output. Mirrors descpp.api.prepare_inputs / Enhancer.enhance.
 #include "DescppEnhancer.h"
 
 #include <algorithm>
@@ -5,6 +7,8 @@
 #include <cstdint>
 #include <numeric>
 #include <stdexcept>
+
+#include "network.h"
 
 namespace descpp {
 namespace {
@@ -39,18 +43,32 @@ std::vector<int> ZOrderPermutation(const std::vector<cv::KeyPoint>& keypoints) {
   return perm;
 }
 
-DescppEnhancer::DescppEnhancer(const std::string& onnx_path, int threads)
-    : env_(ORT_LOGGING_LEVEL_WARNING, "descpp") {
-  if (threads > 0) options_.SetIntraOpNumThreads(threads);
-  options_.SetGraphOptimizationLevel(GraphOptimizationLevel::ORT_ENABLE_ALL);
-  session_ = std::make_unique<Ort::Session>(env_, onnx_path.c_str(), options_);
-}
+DescppEnhancer::DescppEnhancer(const std::string& model_path, int threads)
+    : net_(LoadNetwork(model_path, threads)) {}
+
+DescppEnhancer::~DescppEnhancer() = default;
+DescppEnhancer::DescppEnhancer(DescppEnhancer&&) noexcept = default;
+DescppEnhancer& DescppEnhancer::operator=(DescppEnhancer&&) noexcept = default;
+
+const char* DescppEnhancer::Runtime() { return RuntimeName(); }
 
 cv::Mat DescppEnhancer::Enhance(const std::vector<cv::KeyPoint>& keypoints, const cv::Mat& descriptors,
-                                int image_width, int image_height) {
+                                int image_width, int image_height) const {
   const int n = static_cast<int>(keypoints.size());
-  if (descriptors.type() != CV_8UC1 || descriptors.cols != 32 || descriptors.rows != n) {
-    throw std::invalid_argument("DescppEnhancer: descriptors must be N x 32 CV_8UC1 (one row per keypoint)");
+  if (n > 0 || !descriptors.empty()) {
+    if (descriptors.type() != CV_8UC1) {
+      throw std::invalid_argument("DescppEnhancer: descriptors must be CV_8UC1 (packed ORB bits), got type " +
+                                  std::to_string(descriptors.type()));
+    }
+    if (descriptors.cols != 32 || descriptors.rows != n) {
+      throw std::invalid_argument("DescppEnhancer: descriptors must be N x 32 with N = " + std::to_string(n) +
+                                  " keypoints, got " + std::to_string(descriptors.rows) + " x " +
+                                  std::to_string(descriptors.cols));
+    }
+  }
+  if (image_width <= 0 || image_height <= 0) {
+    throw std::invalid_argument("DescppEnhancer: image size must be positive, got " + std::to_string(image_width) +
+                                " x " + std::to_string(image_height));
   }
   cv::Mat out(n, 32, CV_8UC1);
   if (n == 0) return out;
@@ -58,36 +76,31 @@ cv::Mat DescppEnhancer::Enhance(const std::vector<cv::KeyPoint>& keypoints, cons
   const std::vector<int> perm = ZOrderPermutation(keypoints);
   const float cx = image_width / 2.0f, cy = image_height / 2.0f;
   const float norm = 0.7f * static_cast<float>(std::max(image_width, image_height));
-  std::vector<float> desc(static_cast<size_t>(n) * 256), geo(static_cast<size_t>(n) * 4);
+  std::vector<float> desc(static_cast<size_t>(n) * kBits), geo(static_cast<size_t>(n) * kGeometry);
   for (int r = 0; r < n; ++r) {
     const int i = perm[r];
     const uint8_t* row = descriptors.ptr<uint8_t>(i);
-    for (int b = 0; b < 256; ++b) {  // OpenCV bit order: bit b is bit (b % 8) of byte b / 8
-      desc[static_cast<size_t>(r) * 256 + b] = ((row[b >> 3] >> (b & 7)) & 1) ? 1.0f : -1.0f;
+    for (int b = 0; b < kBits; ++b) {  // OpenCV bit order: bit b is bit (b % 8) of byte b / 8
+      desc[static_cast<size_t>(r) * kBits + b] = ((row[b >> 3] >> (b & 7)) & 1) ? 1.0f : -1.0f;
     }
     const cv::KeyPoint& kp = keypoints[i];
-    geo[r * 4 + 0] = (kp.pt.x - cx) / norm;
-    geo[r * 4 + 1] = (kp.pt.y - cy) / norm;
-    geo[r * 4 + 2] = kp.size / 31.0f;
-    geo[r * 4 + 3] = kp.angle * kPi / 180.0f;
+    float* g = &geo[static_cast<size_t>(r) * kGeometry];
+    g[0] = (kp.pt.x - cx) / norm;
+    g[1] = (kp.pt.y - cy) / norm;
+    g[2] = kp.size / 31.0f;
+    g[3] = kp.angle * kPi / 180.0f;
   }
 
-  Ort::MemoryInfo mem = Ort::MemoryInfo::CreateCpu(OrtArenaAllocator, OrtMemTypeDefault);
-  const int64_t dshape[2] = {n, 256}, gshape[2] = {n, 4};
-  Ort::Value inputs[2] = {
-      Ort::Value::CreateTensor<float>(mem, desc.data(), desc.size(), dshape, 2),
-      Ort::Value::CreateTensor<float>(mem, geo.data(), geo.size(), gshape, 2)};
-  const char* in_names[2] = {"descriptors", "keypoints"};
-  const char* out_names[1] = {"enhanced"};
-  auto result = session_->Run(Ort::RunOptions{nullptr}, in_names, inputs, 2, out_names, 1);
-  const float* enhanced = result[0].GetTensorData<float>();
+  std::vector<float> enhanced(static_cast<size_t>(n) * kBits);
+  net_->Run(desc.data(), geo.data(), n, enhanced.data());
 
   for (int r = 0; r < n; ++r) {  // pack by sign (>= 0 -> 1) and undo the Z-order
     uint8_t* row = out.ptr<uint8_t>(perm[r]);
+    const float* e = &enhanced[static_cast<size_t>(r) * kBits];
     for (int byte = 0; byte < 32; ++byte) {
       uint8_t v = 0;
       for (int bit = 0; bit < 8; ++bit) {
-        if (enhanced[static_cast<size_t>(r) * 256 + byte * 8 + bit] >= 0.0f) v |= static_cast<uint8_t>(1u << bit);
+        if (e[byte * 8 + bit] >= 0.0f) v |= static_cast<uint8_t>(1u << bit);
       }
       row[byte] = v;
     }

@@ -1,4 +1,4 @@
-// descpp_enhance_demo MODEL.onnx IMAGE: ORB on an image, enhanced, and the Hamming distance of the
+// descpp_enhance_demo MODEL IMAGE: ORB on an image, enhanced, and the Hamming distance of the
 // first descriptor before and after (a smoke test for the kit).
 #include <iostream>
 
@@ -9,7 +9,7 @@
 
 int main(int argc, char** argv) {
   if (argc != 3) {
-    std::cerr << "usage: " << argv[0] << " MODEL.onnx IMAGE\n";
+    std::cerr << "usage: " << argv[0] << " MODEL IMAGE\n";
     return 2;
   }
   cv::Mat img = cv::imread(argv[2], cv::IMREAD_GRAYSCALE);

@@ -46,9 +46,17 @@ def export_onnx(model: DescPP, out: str | Path, opset: int = 18) -> Path:
     return Path(out)
 
 
-def export_torchscript(model: DescPP, out: str | Path) -> Path:
-    """Write a TorchScript module (``torch.jit.load`` / LibTorch ``torch::jit::load``)."""
-    model = model.eval().set_scan_backend("torch")
+def export_torchscript(model: DescPP, out: str | Path, scan: str = "op") -> Path:
+    """Write a TorchScript module (``torch.jit.load`` / LibTorch ``torch::jit::load``).
+
+    ``scan="op"`` records each Mamba scan as a call of the operator ``descpp::selective_scan``:
+    loading the file needs that operator registered (``import descpp`` in Python; the C++ kit's
+    library in LibTorch), which runs a compiled scan. ``scan="chunked"`` records the pure-PyTorch
+    chunked scan instead: any LibTorch loads it, about 3x slower (ORB, N = 1000-2000).
+    """
+    if scan not in ("op", "chunked"):
+        raise ValueError(f"scan must be 'op' or 'chunked', got {scan!r}")
+    model = model.eval().set_scan_backend("op" if scan == "op" else "torch")
     with torch.no_grad():
         traced = torch.jit.trace(_Single(model), example_inputs(model), check_trace=False)
     traced.save(str(out))
@@ -62,6 +70,9 @@ def register(sub):
     p.add_argument("--weights", default="default", help="'default', a .safetensors or an authors' .pt")
     p.add_argument("--format", choices=("onnx", "torchscript"), default="onnx")
     p.add_argument("--out", required=True)
+    p.add_argument("--scan", choices=("op", "chunked"), default="op",
+                   help="TorchScript only: call the descpp::selective_scan operator (the C++ kit registers "
+                        "it) or record the plain-PyTorch chunked scan (loads in any LibTorch)")
     p.add_argument("--check", action="store_true", help="compare the export with PyTorch at N = 1, 100, 1500")
     p.add_argument("--runtime", choices=("onnxruntime", "opencv"), default="onnxruntime",
                    help="what runs the ONNX graph for --check (opencv: cv2.dnn, OpenCV >= 5)")
@@ -78,7 +89,8 @@ def run(args) -> int:
     if weights == "default" and default_weights_path(args.preset) is None:
         raise FileNotFoundError(f"no shipped weights for {args.preset!r}; pass --weights FILE")
     model = load_model(args.preset, weights)
-    path = (export_onnx if args.format == "onnx" else export_torchscript)(model, args.out)
+    path = export_onnx(model, args.out) if args.format == "onnx" else \
+        export_torchscript(model, args.out, args.scan)
     report = {"out": str(path), "format": args.format, "preset": args.preset}
     if args.check:
         report["check"] = {str(n): compare_export(model, path, args.format, n, args.runtime)

@@ -79,7 +79,7 @@ class DescPP(nn.Module):
         squeeze = descriptors.dim() == 2
         if squeeze:
             descriptors, keypoints = descriptors[None], keypoints[None]
-        if descriptors.shape[1] == 0 and not torch.compiler.is_compiling():  # no keypoints
+        if not (torch.compiler.is_compiling() or torch.jit.is_tracing()) and descriptors.shape[1] == 0:
             out = descriptors.new_zeros(descriptors.shape, dtype=torch.float32)
             return out[0] if squeeze else out
         x = self.denc(descriptors) + self.kenc(keypoints)

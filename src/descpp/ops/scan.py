@@ -11,6 +11,10 @@ Backends:
 - ``numba``: compiled CPU kernel with a hand-written backward; the CPU default.
 - ``torch``: pure-PyTorch chunked scan, any device, exportable to ONNX (no loop over L).
 - ``mamba_ssm``: the authors' CUDA kernel, when the package imports and tensors are on CUDA.
+- ``op``: the registered operator ``descpp::selective_scan`` (forward only). Graphs traced with it
+  call the operator by name, so a C++ runtime that registers its own kernel under that name
+  (integrations/orbslam/selective_scan_op.cc, for LibTorch) runs its scan at compiled speed instead
+  of a traced chunked scan. In Python it runs the numba kernel (the chunked scan without numba).
 """
 from __future__ import annotations
 
@@ -19,7 +23,7 @@ from functools import lru_cache
 
 import torch
 
-BACKENDS = ("reference", "numba", "torch", "mamba_ssm")
+BACKENDS = ("reference", "numba", "torch", "mamba_ssm", "op")
 CHUNK = 16  # time steps scanned sequentially inside each chunk by the torch backend
 
 
@@ -62,6 +66,8 @@ def resolve_backend(backend: str, device: torch.device) -> str:
         raise ValueError(f"unknown scan backend {backend!r}; choose from {('auto',) + BACKENDS}")
     if backend == "numba" and (device.type != "cpu" or not _has("numba")):
         raise ValueError("the numba scan backend needs CPU tensors and the numba package")
+    if backend == "op" and device.type != "cpu":
+        raise ValueError("the op scan backend (descpp::selective_scan) has a CPU kernel only")
     if backend == "mamba_ssm" and (device.type != "cuda" or _mamba_ssm_fn() is None):
         raise ValueError("the mamba_ssm scan backend needs CUDA tensors and the mamba_ssm package")
     return backend
@@ -96,6 +102,8 @@ def selective_scan(u, delta, A, B, C, D, backend: str = "auto") -> torch.Tensor:
         fn = _mamba_ssm_fn()
         y = fn(u.transpose(1, 2).contiguous(), delta.transpose(1, 2).contiguous(), A,
                B.transpose(1, 2).contiguous(), C.transpose(1, 2).contiguous(), D).transpose(1, 2)
+    elif name == "op":
+        y = torch.ops.descpp.selective_scan(u, delta, A, B, C, D)
     elif torch.jit.is_tracing():
         y = _scripted_chunked()(u, delta, A, B, C, D)
     else:
@@ -168,6 +176,21 @@ def _prefix_states(a: torch.Tensor, b: torch.Tensor, fixed_steps: bool) -> torch
         b = torch.where(ok, a * b[:, src], 0.0) + b
         a = torch.where(ok, a * a[:, src], a)
     return b
+
+
+@torch.library.custom_op("descpp::selective_scan", mutates_args=())
+def _selective_scan_op(u: torch.Tensor, delta: torch.Tensor, A: torch.Tensor, B: torch.Tensor,
+                       C: torch.Tensor, D: torch.Tensor) -> torch.Tensor:
+    """Python kernel of ``descpp::selective_scan`` (float32 CPU tensors, shapes as above)."""
+    if _has("numba"):
+        with torch.no_grad():
+            return _NumbaScan.apply(u, delta, A, B, C, D).contiguous()
+    return scan_chunked(u, delta, A, B, C, D, CHUNK)
+
+
+@_selective_scan_op.register_fake
+def _(u, delta, A, B, C, D):
+    return torch.empty_like(u)
 
 
 class _NumbaScan(torch.autograd.Function):

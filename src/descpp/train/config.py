@@ -16,6 +16,7 @@ class TrainConfig:
     dropout: float | None = None    # None: the preset's (0.1, the authors')
     lr: float = 1e-3
     weight_decay: float = 0.01
+    grad_clip: float | None = None  # clip the global gradient norm to this (None: no clipping)
     warmup_steps: int = 500
     min_lr_ratio: float = 0.01      # cosine decay to 1 % of lr
     batch_size: int = 16            # pairs per optimiser step (over all processes)
@@ -45,6 +46,8 @@ class TrainConfig:
     megadepth_allow_pickle: bool = False  # the published scene_info files need it; trust the source
 
     def __post_init__(self):
+        if self.grad_clip is not None and float(self.grad_clip) <= 0:
+            raise ValueError(f"grad_clip must be > 0 (or unset), got {self.grad_clip}")
         if int(self.loss_bins) < 1:
             raise ValueError(f"loss_bins must be >= 1, got {self.loss_bins}")
         if self.binary_loss not in ("ste", "tanh"):

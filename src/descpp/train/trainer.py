@@ -153,11 +153,13 @@ class Trainer:
             for p in model.parameters():
                 dist.all_reduce(p.grad)
             dist.all_reduce(sums)
+        limit = float("inf") if cfg.grad_clip is None else float(cfg.grad_clip)
+        grad_norm = float(torch.nn.utils.clip_grad_norm_(model.parameters(), limit))
         self.opt.step()
         self.step += 1
         s = (sums / denom).tolist()
         return {"step": self.step, "loss": s[0], **dict(zip(STAT_KEYS, s[1:])),
-                "anchors": int(n_anchor), "lr": self.opt.param_groups[0]["lr"]}
+                "anchors": int(n_anchor), "lr": self.opt.param_groups[0]["lr"], "grad_norm": grad_norm}
 
     # -- validation -----------------------------------------------------------------------------
     def validate(self) -> dict | None:
