@@ -15,7 +15,7 @@ def _inputs(length, e=24, s=16, bt=2, seed=0):
     return [x.requires_grad_() for x in (u, delta, A, B, C, D)]
 
 
-@pytest.mark.parametrize("backend", ["numba", "torch"])
+@pytest.mark.parametrize("backend", ["numba", "torch", "op"])
 @pytest.mark.parametrize("length", [1, 5, 16, 37, 161])
 def test_backends_match_reference_values_and_gradients(backend, length):
     if backend not in available_backends():
@@ -54,7 +54,7 @@ def test_auto_backend_and_errors():
 
 @pytest.mark.parametrize("length", [1, 37, 161])
 def test_registered_op_matches_reference(length):
-    """descpp::selective_scan (what TorchScript exports call; forward only) equals the reference."""
+    """descpp::selective_scan, what TorchScript exports call, equals the reference."""
     x = [t.detach() for t in _inputs(length)]
     y = torch.ops.descpp.selective_scan(*x)
     torch.testing.assert_close(y, selective_scan(*x, backend="reference"), atol=2e-5, rtol=1e-4)

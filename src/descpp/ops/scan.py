@@ -11,7 +11,8 @@ Backends:
 - ``numba``: compiled CPU kernel with a hand-written backward; the CPU default.
 - ``torch``: pure-PyTorch chunked scan, any device, exportable to ONNX (no loop over L).
 - ``mamba_ssm``: the authors' CUDA kernel, when the package imports and tensors are on CUDA.
-- ``op``: the registered operator ``descpp::selective_scan`` (forward only). Graphs traced with it
+- ``op``: the registered operator ``descpp::selective_scan`` (with ``selective_scan_backward`` for
+  autograd, so torch.compile sees the scan as two opaque calls). Graphs traced with it
   call the operator by name, so a C++ runtime that registers its own kernel under that name
   (integrations/orbslam/selective_scan_op.cc, for LibTorch) runs its scan at compiled speed instead
   of a traced chunked scan. In Python it runs the numba kernel (the chunked scan without numba).
@@ -46,7 +47,7 @@ def _mamba_ssm_fn():
 
 def available_backends() -> list[str]:
     """Backends usable in this environment (``mamba_ssm`` also needs CUDA tensors)."""
-    out = ["reference", "torch"]
+    out = ["reference", "torch", "op"]
     if _has("numba"):
         out.insert(1, "numba")
     if torch.cuda.is_available() and _mamba_ssm_fn() is not None:
@@ -178,41 +179,79 @@ def _prefix_states(a: torch.Tensor, b: torch.Tensor, fixed_steps: bool) -> torch
     return b
 
 
-@torch.library.custom_op("descpp::selective_scan", mutates_args=())
-def _selective_scan_op(u: torch.Tensor, delta: torch.Tensor, A: torch.Tensor, B: torch.Tensor,
-                       C: torch.Tensor, D: torch.Tensor) -> torch.Tensor:
-    """Python kernel of ``descpp::selective_scan`` (float32 CPU tensors, shapes as above)."""
-    if _has("numba"):
-        with torch.no_grad():
-            return _NumbaScan.apply(u, delta, A, B, C, D).contiguous()
-    return scan_chunked(u, delta, A, B, C, D, CHUNK)
+def _numba_args(u, delta, A, B, C, D) -> tuple:
+    """The numba kernels' inputs: channel-major (Bt, E, L) u and delta, contiguous float32 arrays."""
+    return (u.detach().transpose(1, 2).contiguous().numpy(), delta.detach().transpose(1, 2).contiguous().numpy(),
+            *(x.detach().contiguous().numpy() for x in (A, B, C, D)))
 
 
-@_selective_scan_op.register_fake
-def _(u, delta, A, B, C, D):
-    return torch.empty_like(u)
+def _numba_forward(args) -> torch.Tensor:
+    from . import scan_numba
+
+    return torch.from_numpy(scan_numba.scan_forward(*args)).transpose(1, 2)
+
+
+def _numba_backward(args, gy: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    from . import scan_numba
+
+    gy_n = gy.detach().float().transpose(1, 2).contiguous().numpy()
+    gu, gdt, gA, gB, gC, gD = scan_numba.scan_backward(*args, gy_n, scan_numba.num_threads())
+    t = torch.from_numpy
+    return t(gu).transpose(1, 2), t(gdt).transpose(1, 2), t(gA), t(gB), t(gC), t(gD)
 
 
 class _NumbaScan(torch.autograd.Function):
     @staticmethod
     def forward(ctx, u, delta, A, B, C, D):
-        from . import scan_numba
-
-        u_n = u.detach().transpose(1, 2).contiguous().numpy()
-        dt_n = delta.detach().transpose(1, 2).contiguous().numpy()
-        args = (u_n, dt_n, A.detach().contiguous().numpy(), B.detach().contiguous().numpy(),
-                C.detach().contiguous().numpy(), D.detach().contiguous().numpy())
-        y = scan_numba.scan_forward(*args)
-        ctx.args = args
-        return torch.from_numpy(y).transpose(1, 2)
+        ctx.args = _numba_args(u, delta, A, B, C, D)
+        return _numba_forward(ctx.args)
 
     @staticmethod
     def backward(ctx, gy):
-        from . import scan_numba
-
-        gy_n = gy.detach().float().transpose(1, 2).contiguous().numpy()
-        gu, gdt, gA, gB, gC, gD = scan_numba.scan_backward(*ctx.args, gy_n,
-                                                            scan_numba.num_threads())
+        grads = _numba_backward(ctx.args, gy)
         ctx.args = None
-        t = torch.from_numpy
-        return t(gu).transpose(1, 2), t(gdt).transpose(1, 2), t(gA), t(gB), t(gC), t(gD)
+        return grads
+
+
+@torch.library.custom_op("descpp::selective_scan", mutates_args=())
+def _selective_scan_op(u: torch.Tensor, delta: torch.Tensor, A: torch.Tensor, B: torch.Tensor,
+                       C: torch.Tensor, D: torch.Tensor) -> torch.Tensor:
+    """Python kernel of ``descpp::selective_scan`` (float32 CPU tensors, shapes as above)."""
+    if _has("numba"):
+        return _numba_forward(_numba_args(u, delta, A, B, C, D)).contiguous()
+    return scan_chunked(u, delta, A, B, C, D, CHUNK).contiguous()
+
+
+@_selective_scan_op.register_fake
+def _(u, delta, A, B, C, D):
+    return u.new_empty(u.shape)  # contiguous, whatever u's strides (as both kernels return)
+
+
+@torch.library.custom_op("descpp::selective_scan_backward", mutates_args=())
+def _selective_scan_backward_op(gy: torch.Tensor, u: torch.Tensor, delta: torch.Tensor, A: torch.Tensor,
+                                B: torch.Tensor, C: torch.Tensor, D: torch.Tensor) -> list[torch.Tensor]:
+    """Gradients of ``descpp::selective_scan`` w.r.t. (u, delta, A, B, C, D), contiguous."""
+    if _has("numba"):
+        grads = _numba_backward(_numba_args(u, delta, A, B, C, D), gy)
+    else:
+        with torch.enable_grad():
+            x = [t.detach().requires_grad_() for t in (u, delta, A, B, C, D)]
+            grads = torch.autograd.grad(scan_chunked(*x, CHUNK), x, gy)
+    return [g.contiguous() for g in grads]
+
+
+@_selective_scan_backward_op.register_fake
+def _(gy, u, delta, A, B, C, D):
+    return [x.new_empty(x.shape) for x in (u, delta, A, B, C, D)]
+
+
+def _save_inputs(ctx, inputs, output):
+    ctx.save_for_backward(*inputs)
+
+
+def _scan_op_backward(ctx, gy):
+    return tuple(torch.ops.descpp.selective_scan_backward(gy, *ctx.saved_tensors))
+
+
+# torch.compile then traces training steps through the scan as two opaque calls, without graph breaks.
+_selective_scan_op.register_autograd(_scan_op_backward, setup_context=_save_inputs)

@@ -74,7 +74,58 @@ def scan_forward(u, dt, A, B, C, D):
     return y
 
 
-@njit(parallel=True, fastmath=True, cache=True)
+@njit(fastmath=True, cache=True)
+def _backward_channels(u, dt, A, B, C, D, gy, b, e0, e1, gu, gdt, gA, gD, gb, gc):
+    """Backward of channels ``e0 <= e < e1`` of batch ``b``; adds into ``gb``/``gc`` (L, S).
+
+    A plain (serial) function: compiled inside numba's parallel loop the same code does not
+    vectorise and runs ~4x slower.
+    """
+    nl = u.shape[2]
+    ns = A.shape[1]
+    # hs[t + 1] is the state after step t (hs[0] = 0, so step 0 needs no branch); decay[t] is
+    # exp(dt_t * A), kept from the recomputation so that the backward sweep needs no exp.
+    hs = np.zeros((nl + 1, ns), dtype=np.float32)
+    decay = np.empty((nl, ns), dtype=np.float32)
+    gh = np.empty(ns, dtype=np.float32)
+    ga = np.empty(ns, dtype=np.float32)
+    for e in range(e0, e1):
+        d_e = D[e]
+        for t in range(nl):
+            dte = dt[b, e, t]
+            ute = u[b, e, t]
+            for s in range(ns):
+                dec = _exp(dte * A[e, s])
+                decay[t, s] = dec
+                hs[t + 1, s] = dec * hs[t, s] + dte * B[b, t, s] * ute
+        for s in range(ns):
+            gh[s] = 0.0
+            ga[s] = 0.0
+        gd = np.float32(0.0)
+        for t in range(nl - 1, -1, -1):
+            dte = dt[b, e, t]
+            ute = u[b, e, t]
+            g = gy[b, e, t]
+            gd += g * ute
+            gu_t = g * d_e
+            gdt_t = np.float32(0.0)
+            for s in range(ns):
+                gc[t, s] += g * hs[t + 1, s]
+                ghs = gh[s] + g * C[b, t, s]
+                dec = decay[t, s]
+                gdt_t += ghs * (A[e, s] * dec * hs[t, s] + B[b, t, s] * ute)
+                ga[s] += ghs * dte * dec * hs[t, s]
+                gb[t, s] += ghs * dte * ute
+                gu_t += ghs * dte * B[b, t, s]
+                gh[s] = ghs * dec
+            gu[b, e, t] = gu_t
+            gdt[b, e, t] = gdt_t
+        gD[b, e] = gd
+        for s in range(ns):
+            gA[b, e, s] = ga[s]
+
+
+@njit(parallel=True, cache=True)
 def scan_backward(u, dt, A, B, C, D, gy, nwork):
     nb, ne, nl = u.shape
     ns = A.shape[1]
@@ -88,42 +139,9 @@ def scan_backward(u, dt, A, B, C, D, gy, nwork):
     gC_part = np.zeros((nwork, nb, nl, ns), dtype=np.float32)
     per = (ne + nwork - 1) // nwork
     for w in prange(nwork):
-        hs = np.empty((nl, ns), dtype=np.float32)
-        gh = np.empty(ns, dtype=np.float32)
         for b in range(nb):
-            for e in range(w * per, min(ne, (w + 1) * per)):
-                a_row = A[e]
-                d_e = D[e]
-                for s in range(ns):
-                    gh[s] = 0.0
-                prev = np.zeros(ns, dtype=np.float32)
-                for t in range(nl):
-                    dte = dt[b, e, t]
-                    ute = u[b, e, t]
-                    for s in range(ns):
-                        prev[s] = _exp(dte * a_row[s]) * prev[s] + dte * B[b, t, s] * ute
-                        hs[t, s] = prev[s]
-                gd = np.float32(0.0)
-                for t in range(nl - 1, -1, -1):
-                    dte = dt[b, e, t]
-                    ute = u[b, e, t]
-                    g = gy[b, e, t]
-                    gd += g * ute
-                    gu_t = g * d_e
-                    gdt_t = np.float32(0.0)
-                    for s in range(ns):
-                        gC_part[w, b, t, s] += g * hs[t, s]
-                        gh[s] += g * C[b, t, s]
-                        da = _exp(dte * a_row[s])
-                        hprev = hs[t - 1, s] if t > 0 else np.float32(0.0)
-                        gdt_t += gh[s] * (a_row[s] * da * hprev + B[b, t, s] * ute)
-                        gA[b, e, s] += gh[s] * dte * da * hprev
-                        gB_part[w, b, t, s] += gh[s] * dte * ute
-                        gu_t += gh[s] * dte * B[b, t, s]
-                        gh[s] *= da
-                    gu[b, e, t] = gu_t
-                    gdt[b, e, t] = gdt_t
-                gD[b, e] = gd
+            _backward_channels(u, dt, A, B, C, D, gy, b, w * per, min(ne, (w + 1) * per), gu, gdt, gA, gD,
+                               gB_part[w, b], gC_part[w, b])
     return gu, gdt, gA.sum(axis=0), gB_part.sum(axis=0), gC_part.sum(axis=0), gD.sum(axis=0)
 
 
