@@ -140,3 +140,20 @@ def test_padded_batch_changes_no_output(preset, block):
         padded = model(d, k, mask)
         alone = model(d[1:, :30], k[1:, :30])
     torch.testing.assert_close(padded[1, :30], alone[0], atol=1e-5, rtol=1e-5)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(__import__("descpp.model.compiled", fromlist=["x"]).cpp_compiler() is None,
+                    reason="torch.compile on CPU needs a C++ compiler")
+def test_compiled_enhancer_gives_the_eager_bits():
+    """Enhancer(compile=True): one dynamic graph for every N >= 2 (the scan traced as the registered
+    op), the eager network for smaller images; the bits equal the eager Enhancer's."""
+    model = random_model("orb", seed=3)
+    eager = Enhancer.from_model(model, dtype="fp32")
+    compiled = Enhancer("orb", weights=None, dtype="fp32", compile=True)
+    compiled.model.load_state_dict(model.state_dict())
+    for n in (0, 1, 300, 517):
+        feats = random_features(n, seed=n)
+        a, b = eager.enhance(feats)["descriptors"], compiled.enhance(feats)["descriptors"]
+        agree = 1.0 if n == 0 else float((unpack_bits(a) == unpack_bits(b)).mean())
+        assert a.shape == (n, 32) and agree >= 0.999, (n, agree)

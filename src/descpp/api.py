@@ -13,6 +13,7 @@ from .autotune import choose_dtype
 from .binary import pack_bits, unpack_bits
 from .config import ModelConfig
 from .model import DescPP
+from .model.compiled import compile_model
 from .weights import CheckpointError, default_weights_path, load_state, read_weights, resolve_config
 from .zorder import inverse_permutation, zorder_permutation
 
@@ -80,10 +81,14 @@ class Enhancer:
         dtype: ``"fp32"``, ``"bf16"`` (bf16 matmuls; the scan, LayerNorms and softmaxes stay fp32)
             or ``"auto"``: fp32, except on CPUs with native bf16 matmuls (AMX / AVX512-BF16) where
             bf16 measures faster for this network (timed once, cached; see :mod:`descpp.autotune`).
+        compile: run the network through ``torch.compile`` (see :mod:`descpp.model.compiled`):
+            the first image pays about a minute of compilation, later ones run faster; images of
+            fewer than 2 keypoints stay eager (a size-1 graph would compile again).
     """
 
     def __init__(self, preset: str = "orb", weights: str | Path | None = "default",
-                 device: str | torch.device | None = None, dtype: str = "auto", **overrides):
+                 device: str | torch.device | None = None, dtype: str = "auto", compile: bool = False,
+                 **overrides):
         if str(weights) == "default" and default_weights_path(preset) is None:
             warnings.warn(f"no shipped weights for {preset!r}: the Enhancer is UNTRAINED", stacklevel=2)
             weights = None
@@ -95,6 +100,7 @@ class Enhancer:
         self.model = load_model(preset, weights, **overrides).to(self.device)
         self.config = self.model.config
         self.dtype = choose_dtype(self.model, self.device) if dtype == "auto" else dtype
+        self.forward = compile_model(self.model, self.device) if compile else self.model
 
     @classmethod
     def from_model(cls, model: DescPP, device=None, dtype: str = "fp32") -> "Enhancer":
@@ -103,6 +109,7 @@ class Enhancer:
         self.model, self.config, self.trained = model, model.config, True
         self.device = torch.device(device) if device is not None else next(model.parameters()).device
         self.dtype = choose_dtype(model, self.device) if dtype == "auto" else dtype
+        self.forward = model
         return self
 
     def prepare(self, features: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -121,8 +128,9 @@ class Enhancer:
         m = None if mask is None else torch.from_numpy(mask).to(self.device)
         ctx = torch.autocast(self.device.type, dtype=torch.bfloat16) if self.dtype == "bf16" \
             else nullcontext()
+        forward = self.forward if desc.shape[-2] >= 2 else self.model
         with ctx:
-            out = self.model(d, k, m)
+            out = forward(d, k, m)
         return out.float().cpu().numpy()
 
     def enhance(self, features: Mapping[str, Any]) -> dict[str, Any]:

@@ -18,6 +18,7 @@ import torch
 
 from .api import load_model
 from .config import BLOCKS
+from .model.compiled import compile_model
 
 
 def device_description(device: torch.device) -> str:
@@ -96,7 +97,7 @@ def _peak_memory_mb(fn, device) -> float:
 
 def run_benchmark(preset: str = "orb", blocks=BLOCKS, sizes=(500, 1000, 2000, 4000, 8000),
                   dtypes=("fp32",), repeats: int = 10, warmup: int = 3, device=None,
-                  pipeline_sizes=(1000, 2000), progress: bool = True) -> dict:
+                  pipeline_sizes=(1000, 2000), progress: bool = True, compile: bool = False) -> dict:
     from tqdm import tqdm
 
     device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
@@ -105,8 +106,9 @@ def run_benchmark(preset: str = "orb", blocks=BLOCKS, sizes=(500, 1000, 2000, 40
     throughput = {dt: matmul_throughput(device, dt) for dt in dtypes}
     jobs = [(b, dt, n) for b in blocks for dt in dtypes for n in sizes]
     models = {b: load_model(preset, block=b).to(device).eval() for b in blocks}
+    calls = {b: compile_model(m, device) if compile else m for b, m in models.items()}
     for block, dtype, n in tqdm(jobs, desc="bench", disable=not progress):
-        model = models[block]
+        model, call = models[block], calls[block]
         cfg = model.config
         g = torch.Generator().manual_seed(n)
         d = torch.randn(n, cfg.descriptor_dim, generator=g).sign().to(device)
@@ -114,7 +116,7 @@ def run_benchmark(preset: str = "orb", blocks=BLOCKS, sizes=(500, 1000, 2000, 40
 
         def fwd():
             with torch.inference_mode(), _autocast(device, dtype):
-                model(d, k)
+                call(d, k)
 
         times = time_call(fwd, device, repeats, warmup)
         flops = matmul_flops(model, n)
@@ -131,7 +133,7 @@ def run_benchmark(preset: str = "orb", blocks=BLOCKS, sizes=(500, 1000, 2000, 40
     for r in results:
         ref = by_key.get(("aft", r["dtype"], r["n"]))
         r["ratio_to_aft"] = r["median_ms"] / ref["median_ms"] if ref else None
-    out = {"device": device_description(device), "preset": preset, "repeats": repeats,
+    out = {"device": device_description(device), "preset": preset, "repeats": repeats, "compiled": compile,
            "results": results, "matmul_tflops": {k: v / 1e12 for k, v in throughput.items()},
            "matmul_floor_ms": floors, "matmul_floor_block": blocks[0]}
     if pipeline_sizes:
@@ -170,7 +172,7 @@ def pipeline_cost(preset: str, sizes, device, dtype: str, repeats: int = 5) -> l
 
 def markdown_table(res: dict) -> str:
     sizes = sorted({r["n"] for r in res["results"]})
-    lines = [f"Device: {res['device']}", "",
+    lines = [f"Device: {res['device']}" + (", torch.compile" if res.get("compiled") else ""), "",
              "| block | dtype | params | " + " | ".join(f"N={n}" for n in sizes) + " |",
              "|---|---|---|" + "---|" * len(sizes)]
     for block in dict.fromkeys(r["block"] for r in res["results"]):
@@ -231,6 +233,8 @@ def register(sub):
     p.add_argument("--warmup", type=int, default=3)
     p.add_argument("--device", default=None)
     p.add_argument("--no-pipeline", action="store_true")
+    p.add_argument("--compile", action="store_true",
+                   help="time the networks through torch.compile (compilation happens in the warm-up)")
     p.add_argument("--train", action="store_true",
                    help="training-step throughput (pairs/s) of the ORB and SIFT presets instead")
     p.add_argument("--train-n", type=int, default=1024, help="keypoints per view for --train")
@@ -248,7 +252,7 @@ def run(args) -> int:
         blocks = blocks + ("aft",)  # ratios are measured against the AFT-only block
     sizes = tuple(int(s) for s in args.sizes.split(",") if s)
     res = run_benchmark(args.preset, blocks, sizes, tuple(args.dtype or ("fp32",)), args.repeats,
-                        args.warmup, args.device, () if args.no_pipeline else (1000, 2000))
+                        args.warmup, args.device, () if args.no_pipeline else (1000, 2000), compile=args.compile)
     table = markdown_table(res)
     from .cli import emit_results
 
