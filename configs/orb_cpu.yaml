@@ -1,13 +1,15 @@
-# The run behind src/descpp/weights/orb.safetensors (runs/orb/ste_lr0.001): 2-core Intel Sapphire
-# Rapids, one thread, a second run (SIFT) beside it, bf16 autocast (AMX). The paper's loss (FastAP +
-# booster) from the identity start; see the README's equal-compute table for what else was tried.
+# The run behind src/descpp/weights/orb.safetensors (runs/orb/paper_long): 2-core Intel Sapphire
+# Rapids, one thread, bf16 autocast (AMX). The paper's loss (FastAP + booster) from the identity
+# start; see the README's equal-compute table for what else was tried. That run began with
+# `epochs: 8` and was resumed at step 580 with `--epochs 16` (the cosine then spans 2,400 steps);
+# this file gives the 16-epoch schedule from the start.
 preset: orb
 lr: 0.001
 weight_decay: 0.01
 warmup_steps: 50
 min_lr_ratio: 0.01
 batch_size: 4
-epochs: 8
+epochs: 16
 pairs_per_epoch: 600    # one validation every 150 steps
 seed: 42
 crop: 384
