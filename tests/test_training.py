@@ -113,6 +113,19 @@ def test_yaml_config_and_unknown_options(tmp_path):
         TrainConfig.make(grad_clip=0)
 
 
+def test_training_can_start_from_given_weights(photo_dir, tmp_path):
+    from descpp import load_model, save_weights
+
+    start = load_model("orb", dropout=0.0)
+    with torch.no_grad():
+        for p in start.parameters():
+            p.add_(0.01 * torch.randn_like(p))
+    save_weights(start, tmp_path / "start.safetensors")
+    tr = Trainer(_cfg(photo_dir, tmp_path / "run", init=str(tmp_path / "start.safetensors"), dropout=0.0))
+    for (k, a), (_, b) in zip(start.state_dict().items(), tr.model.state_dict().items()):
+        assert torch.equal(a, b), k
+
+
 def test_gradient_clipping_bounds_the_update(photo_dir, tmp_path):
     """The step logs the gradient norm before clipping and applies a gradient of norm grad_clip."""
     tr = Trainer(_cfg(photo_dir, tmp_path, grad_clip=1e-6, warmup_steps=1))

@@ -13,6 +13,8 @@ class TrainConfig:
     out: str = "runs/train"
     val: str | None = None          # folder of held-out images for the per-epoch MMA
     block: str = "mamba-afts"
+    init: str | None = None         # start from these weights (a .safetensors, an authors' .pt, "default",
+                                    # a registry name) instead of the identity; --resume takes precedence
     dropout: float | None = None    # None: the preset's (0.1, the authors')
     lr: float = 1e-3
     weight_decay: float = 0.01

@@ -69,7 +69,7 @@ class Trainer:
         overrides = {"block": cfg.block}
         if cfg.dropout is not None:
             overrides["dropout"] = cfg.dropout
-        self.model = load_model(cfg.preset, **overrides).to(self.device).train()
+        self.model = load_model(cfg.preset, cfg.init, **overrides).to(self.device).train()
         self.binary = self.model.config.binary
         self.opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
         self.dataset, self.n_pairs = make_dataset(cfg, Path(cfg.cache) if cfg.cache else self.out / "cache")
