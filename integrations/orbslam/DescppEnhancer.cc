@@ -5,6 +5,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <fstream>
 #include <numeric>
 #include <stdexcept>
 
@@ -43,8 +44,20 @@ std::vector<int> ZOrderPermutation(const std::vector<cv::KeyPoint>& keypoints) {
   return perm;
 }
 
+namespace {
+
+// Every runtime gets a readable path: a missing file says so instead of a runtime's parse error.
+const std::string& Readable(const std::string& path) {
+  if (!std::ifstream(path, std::ios::binary).good()) {
+    throw std::runtime_error("DescppEnhancer: cannot read model file '" + path + "'");
+  }
+  return path;
+}
+
+}  // namespace
+
 DescppEnhancer::DescppEnhancer(const std::string& model_path, int threads)
-    : net_(LoadNetwork(model_path, threads)) {}
+    : net_(LoadNetwork(Readable(model_path), threads)) {}
 
 DescppEnhancer::~DescppEnhancer() = default;
 DescppEnhancer::DescppEnhancer(DescppEnhancer&&) noexcept = default;

@@ -16,7 +16,7 @@ class Network {
   virtual void Run(const float* descriptors, const float* geometry, int n, float* out) = 0;
 };
 
-// Loads an exported model; throws std::runtime_error naming the file when that fails.
+// Loads an exported model from a readable file; throws std::runtime_error naming the file when that fails.
 std::unique_ptr<Network> LoadNetwork(const std::string& model_path, int threads);
 
 const char* RuntimeName();

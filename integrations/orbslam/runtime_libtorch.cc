@@ -2,7 +2,6 @@
 // `descpp export --preset orb --format torchscript` (its scans call descpp::selective_scan, which
 // selective_scan_op.cc registers).
 #include <cstring>
-#include <fstream>
 #include <stdexcept>
 #include <string>
 
@@ -19,9 +18,6 @@ std::string FirstLine(const std::string& s) { return s.substr(0, s.find('\n')); 
 class TorchNetwork : public Network {
  public:
   TorchNetwork(const std::string& path, int threads) {
-    if (!std::ifstream(path, std::ios::binary).good()) {
-      throw std::runtime_error("DescppEnhancer: cannot read model file '" + path + "'");
-    }
     if (threads > 0) at::set_num_threads(threads);
     try {
       module_ = torch::jit::load(path, torch::kCPU);

@@ -2,7 +2,6 @@
 // `descpp export --preset orb --format onnx` (inputs "descriptors", "keypoints"; output "enhanced").
 // Built with -DDESCPP_RUNTIME=onnxruntime -DONNXRUNTIME_ROOT=<its C++ release folder>.
 #include <algorithm>
-#include <fstream>
 #include <stdexcept>
 #include <string>
 
@@ -16,9 +15,6 @@ namespace {
 class OrtNetwork : public Network {
  public:
   OrtNetwork(const std::string& path, int threads) : env_(ORT_LOGGING_LEVEL_WARNING, "descpp") {
-    if (!std::ifstream(path, std::ios::binary).good()) {
-      throw std::runtime_error("DescppEnhancer: cannot read model file '" + path + "'");
-    }
     if (threads > 0) options_.SetIntraOpNumThreads(threads);
     options_.SetGraphOptimizationLevel(GraphOptimizationLevel::ORT_ENABLE_ALL);
     try {

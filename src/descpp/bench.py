@@ -7,7 +7,6 @@ run); and the whole front-end cost per frame (extract + enhance + match).
 """
 from __future__ import annotations
 
-import platform
 import statistics
 import time
 from contextlib import nullcontext
@@ -17,6 +16,7 @@ import numpy as np
 import torch
 
 from .api import load_model
+from .autotune import cpu_model
 from .config import BLOCKS
 from .model.compiled import compile_model
 
@@ -24,15 +24,7 @@ from .model.compiled import compile_model
 def device_description(device: torch.device) -> str:
     if device.type == "cuda":
         return f"{torch.cuda.get_device_name(device)} (CUDA {torch.version.cuda}, torch {torch.__version__})"
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{cpu}, {torch.get_num_threads()} threads (torch {torch.__version__})"
+    return f"{cpu_model()}, {torch.get_num_threads()} threads (torch {torch.__version__})"
 
 
 def _autocast(device: torch.device, dtype: str):

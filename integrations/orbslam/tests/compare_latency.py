@@ -14,21 +14,23 @@ import subprocess
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 
 from descpp import Enhancer
 from descpp.autotune import cpu_model
+from descpp.features.opencv import features_from_cv2
 
 
 def read_case(path: Path) -> dict:
-    """A fixture of make_fixtures.py as a features dict (see descpp.features.opencv)."""
+    """A fixture of make_fixtures.py as a features dict (``features_from_cv2``)."""
     raw = path.read_bytes()
-    n, w, h = np.frombuffer(raw, np.int32, 3)
+    n, w, h = (int(v) for v in np.frombuffer(raw, np.int32, 3))
     kp = np.frombuffer(raw, np.float32, n * 4, 12).reshape(n, 4)
     desc = np.frombuffer(raw, np.uint8, n * 32, 12 + n * 16).reshape(n, 32)
-    return {"keypoints": kp[:, :2].copy(), "descriptors": desc.copy(), "image_size": np.array([w, h]),
-            "scales": kp[:, 2] / 31.0, "oris": np.radians(kp[:, 3]).astype(np.float32)}
+    keypoints = [cv2.KeyPoint(float(x), float(y), float(size), float(angle)) for x, y, size, angle in kp]
+    return features_from_cv2(keypoints, desc.copy(), (w, h))
 
 
 def python_ms(enhancer: Enhancer, features: dict, repeats: int) -> float:

@@ -19,8 +19,9 @@ from .descpp import DescPP
 def cpp_compiler() -> str | None:
     """The C++ compiler inductor would use on CPU (``$CXX``, else c++ / g++ / clang++), or None."""
     for name in (os.environ.get("CXX"), "c++", "g++", "clang++"):
-        if name and shutil.which(name):
-            return shutil.which(name)
+        path = shutil.which(name) if name else None
+        if path:
+            return path
     return None
 
 
