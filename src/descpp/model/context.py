@@ -6,6 +6,7 @@ Every block maps (B, N, D) -> (B, N, D) and is wrapped by :class:`ContextLayer`
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from .encoders import mlp
@@ -50,8 +51,12 @@ class MambaAFTMixer(Mamba):
     def forward(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
         aft_out = self.aft(x, mask)
         mamba_out = super().forward(x)  # causal: padding at the end cannot reach real rows
-        gate = torch.softmax(self.fuse_score(torch.cat([aft_out, mamba_out], dim=-1)), dim=-1)
-        return gate[..., :1] * aft_out + gate[..., 1:] * mamba_out
+        # softmax over the two scores = sigmoid of their difference: one lerp, no concatenation
+        w, b = self.fuse_score.weight, self.fuse_score.bias
+        diff, d = w[0] - w[1], aft_out.shape[-1]
+        logit = F.linear(aft_out, diff[None, :d], b[:1] - b[1:]) + F.linear(mamba_out, diff[None, d:])
+        dtype = aft_out.dtype  # under autocast the branches differ (LayerNorm runs in float32)
+        return torch.lerp(mamba_out.to(dtype), aft_out, torch.sigmoid(logit).to(dtype))
 
 
 class MultiHeadSelfAttention(nn.Module):

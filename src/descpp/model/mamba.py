@@ -7,7 +7,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..ops.scan import selective_scan
+from ..ops.scan import exporting, fused_inference_available, selective_scan
 
 
 class Mamba(nn.Module):
@@ -38,6 +38,8 @@ class Mamba(nn.Module):
         self.dt_proj.bias.copy_(dt + torch.log(-torch.expm1(-dt)))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self._use_fused(x):
+            return self._forward_fused(x)
         n = x.shape[1]
         xz = self.in_proj(x)
         u, z = xz.chunk(2, dim=-1)
@@ -48,3 +50,24 @@ class Mamba(nn.Module):
         A = -torch.exp(self.A_log.float())
         y = selective_scan(u, delta, A, B, C, self.D, backend=self.scan_backend)
         return self.out_proj(y.to(x.dtype) * F.silu(z))
+
+    def _use_fused(self, x: torch.Tensor) -> bool:
+        """The fused numba kernels serve CPU inference (no autograd, no graph being recorded)."""
+        return (not torch.is_grad_enabled() and x.device.type == "cpu" and self.scan_backend in ("auto", "numba")
+                and not exporting() and fused_inference_available())
+
+    def _forward_fused(self, x: torch.Tensor) -> torch.Tensor:
+        """Same result as the generic path (to float32 rounding), without its layout copies."""
+        from ..ops import mamba_numba
+
+        inner = self.out_proj.in_features
+        xz = self.in_proj(x).float().contiguous()
+        conv_w = self.conv1d.weight.detach().float()[:, 0].T.contiguous()      # (K, E)
+        u = torch.from_numpy(mamba_numba.conv_silu(xz.numpy(), conv_w.numpy(),
+                                                   self.conv1d.bias.detach().float().numpy(), inner))
+        x_dbl = self.x_proj(u).float().contiguous()
+        A_t = (-torch.exp(self.A_log.detach().float())).T.contiguous()
+        y = mamba_numba.scan_gated(u.numpy(), x_dbl.numpy(), self.dt_proj.weight.detach().float().T.contiguous().numpy(),
+                                   self.dt_proj.bias.detach().float().numpy(), A_t.numpy(),
+                                   self.D.detach().float().numpy(), xz.numpy())
+        return self.out_proj(torch.from_numpy(y).to(x.dtype))

@@ -74,6 +74,11 @@ def resolve_backend(backend: str, device: torch.device) -> str:
     return backend
 
 
+def fused_inference_available() -> bool:
+    """Whether the fused inference kernels (:mod:`descpp.ops.mamba_numba`) can run here."""
+    return _has("numba")
+
+
 def exporting() -> bool:
     """True while torch.export/dynamo, TorchScript tracing or the ONNX exporter records a graph."""
     return torch.compiler.is_compiling() or torch.jit.is_tracing() or torch.onnx.is_in_onnx_export()

@@ -8,48 +8,11 @@ The backward recomputes the states of one channel into a small (L, S) buffer ins
 """
 from __future__ import annotations
 
-import numpy as np
-from llvmlite import ir
-from numba import njit, prange, types
-from numba.extending import intrinsic
 import numba
+import numpy as np
+from numba import njit, prange
 
-_LOG2E = np.float32(1.4426950408889634)
-_LN2_HI = np.float32(0.693359375)
-_LN2_LO = np.float32(-2.12194440e-4)
-
-
-@intrinsic
-def _int_as_float(typingctx, i):
-    """Reinterpret int32 bits as float32 (an LLVM bitcast, so the loop stays vectorisable)."""
-    sig = types.float32(types.int32)
-
-    def codegen(context, builder, signature, args):
-        return builder.bitcast(args[0], ir.FloatType())
-
-    return sig, codegen
-
-
-@njit(inline="always", fastmath=True)
-def _exp(x):
-    # Cephes-style expf: exp(x) = 2^n * p(r), |r| <= ln2/2. Written out so that LLVM vectorises
-    # it (numba's np.exp calls a scalar libm routine without Intel's SVML). Valid for x <= 0,
-    # which is all the scan needs (delta > 0, A < 0).
-    x = max(x, np.float32(-87.0))
-    n = np.floor(x * _LOG2E + np.float32(0.5))
-    r = x - n * _LN2_HI - n * _LN2_LO
-    p = np.float32(1.9875691500e-4)
-    p = p * r + np.float32(1.3981999507e-3)
-    p = p * r + np.float32(8.3334519073e-3)
-    p = p * r + np.float32(4.1665795894e-2)
-    p = p * r + np.float32(1.6666665459e-1)
-    p = p * r + np.float32(5.0000001201e-1)
-    p = p * r * r + r + np.float32(1.0)
-    # 2^n via the exponent bits: n in [-126, 0] here.
-    bits = np.int32(n + np.float32(127.0)) << 23
-    return p * _int_as_float(bits)
-
-
+from .numba_math import exp_neg
 
 
 @njit(parallel=True, fastmath=True, cache=True)
@@ -68,7 +31,7 @@ def scan_forward(u, dt, A, B, C, D):
             ute = u[b, e, t]
             acc = np.float32(0.0)
             for s in range(ns):
-                h[s] = _exp(dte * a_row[s]) * h[s] + dte * B[b, t, s] * ute
+                h[s] = exp_neg(dte * a_row[s]) * h[s] + dte * B[b, t, s] * ute
                 acc += C[b, t, s] * h[s]
             y[b, e, t] = acc + d_e * ute
     return y
@@ -95,7 +58,7 @@ def _backward_channels(u, dt, A, B, C, D, gy, b, e0, e1, gu, gdt, gA, gD, gb, gc
             dte = dt[b, e, t]
             ute = u[b, e, t]
             for s in range(ns):
-                dec = _exp(dte * A[e, s])
+                dec = exp_neg(dte * A[e, s])
                 decay[t, s] = dec
                 hs[t + 1, s] = dec * hs[t, s] + dte * B[b, t, s] * ute
         for s in range(ns):

@@ -1,0 +1,80 @@
+"""The fused inference kernels of the Mamba branch equal the generic (autograd) path."""
+import pytest
+import torch
+import torch.nn.functional as F
+
+from descpp.model.mamba import Mamba
+from descpp.ops.scan import fused_inference_available
+
+from .conftest import random_model
+
+pytestmark = pytest.mark.skipif(not fused_inference_available(), reason="numba not installed")
+
+
+def _random_mamba(dim, seed=0):
+    torch.manual_seed(seed)
+    m = Mamba(dim)
+    with torch.no_grad():
+        for p in m.parameters():
+            p.add_(torch.randn_like(p) * 0.05)  # move every parameter off its (special) init
+    return m.eval()
+
+
+def _generic(m, x):
+    with torch.enable_grad():  # the generic path runs whenever autograd is on
+        return m(x).detach()
+
+
+@pytest.mark.parametrize("dim,n,batch", [(40, 1, 1), (40, 2, 1), (40, 3, 2), (200, 97, 2), (256, 300, 1)])
+def test_fused_mamba_equals_the_generic_path(dim, n, batch):
+    """E = 80, 400, 512 inner channels: below, across and at multiples of the kernels' block."""
+    m = _random_mamba(dim)
+    x = torch.randn(batch, n, dim)
+    with torch.no_grad():
+        assert m._use_fused(x)
+        fused = m(x)
+    assert fused.shape == (batch, n, dim) and fused.dtype == torch.float32
+    generic = _generic(m, x)
+    assert generic.abs().max() > 0.1  # the branch is not trivially zero
+    assert (fused - generic).abs().max() <= 1e-5 * generic.abs().max()
+
+
+def test_fused_path_is_not_taken_for_training_or_other_backends():
+    m = _random_mamba(40)
+    x = torch.randn(1, 9, 40, requires_grad=True)
+    assert not m._use_fused(x)  # autograd on: the generic path, with the scan's backward
+    m(x).sum().backward()
+    assert x.grad is not None and torch.isfinite(x.grad).all()
+    with torch.no_grad():
+        m.scan_backend = "torch"
+        assert not m._use_fused(x)
+
+
+def test_fused_network_output_in_fp32_and_bf16():
+    model = random_model("orb")
+    d, k = torch.randn(2, 150, 256).sign(), torch.randn(2, 150, 4) * 0.5
+    with torch.no_grad():
+        fused = model(d, k)
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            fused_bf16 = model(d, k)
+    with torch.enable_grad():
+        generic = model(d, k).detach()
+    torch.testing.assert_close(fused, generic, atol=2e-5, rtol=1e-4)
+    assert fused_bf16.dtype == torch.float32
+    assert ((fused_bf16 >= 0) == (generic >= 0)).float().mean() > 0.99
+
+
+def test_vector_math_matches_torch():
+    from descpp.ops import numba_math
+    from numba import njit
+
+    @njit(fastmath=True)
+    def apply(x, which):
+        out = x.copy()
+        for i in range(x.size):
+            out[i] = numba_math.softplus(x[i]) if which == 0 else numba_math.silu(x[i])
+        return out
+
+    x = torch.cat([torch.linspace(-100, 100, 20001), torch.tensor([0.0, -1e-8, 1e-8, -87.5, 88.0])])
+    torch.testing.assert_close(torch.from_numpy(apply(x.numpy(), 0)), F.softplus(x), atol=1e-6, rtol=2e-6)
+    torch.testing.assert_close(torch.from_numpy(apply(x.numpy(), 1)), F.silu(x), atol=1e-6, rtol=2e-6)
