@@ -43,7 +43,7 @@ def test_torchscript_matches_pytorch_at_every_length(tmp_path, scan):
         model = random_model(preset, seed=1)
         path = export_torchscript(model, tmp_path / f"{preset}.pt", scan=scan)
         graph = str(torch.jit.load(str(path)).inlined_graph)
-        assert ("descpp::selective_scan" in graph) == (scan == "op")
+        assert ("descpp::mamba_scan_gated" in graph) == (scan == "op")
         for n in SIZES:
             r = compare_export(model, path, "torchscript", n)
             if preset == "orb":

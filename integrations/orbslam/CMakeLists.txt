@@ -24,7 +24,7 @@ find_package(OpenCV REQUIRED COMPONENTS core features2d imgcodecs)
 
 if(DESCPP_RUNTIME STREQUAL "libtorch")
   find_package(Torch REQUIRED)
-  add_library(descpp_enhancer SHARED DescppEnhancer.cc runtime_libtorch.cc selective_scan_op.cc)
+  add_library(descpp_enhancer SHARED DescppEnhancer.cc runtime_libtorch.cc mamba_ops.cc)
   target_link_libraries(descpp_enhancer PUBLIC ${OpenCV_LIBS} PRIVATE ${TORCH_LIBRARIES})
   # The scan's inner loop over the 16 states vectorises with the polynomial exp (-ffast-math: 3x); at the
   # baseline x86-64 ISA (SSE2, 4 lanes) it runs ~4x slower than with AVX-512 (16 lanes = S).
@@ -34,7 +34,7 @@ if(DESCPP_RUNTIME STREQUAL "libtorch")
   if(DESCPP_NATIVE)
     list(APPEND scan_flags "-march=native")
   endif()
-  set_source_files_properties(selective_scan_op.cc PROPERTIES COMPILE_OPTIONS "${scan_flags}")
+  set_source_files_properties(mamba_ops.cc PROPERTIES COMPILE_OPTIONS "${scan_flags}")
 elseif(DESCPP_RUNTIME STREQUAL "onnxruntime")
   set(ONNXRUNTIME_ROOT "" CACHE PATH "ONNX Runtime folder with include/ and lib/")
   find_path(ORT_INCLUDE onnxruntime_cxx_api.h HINTS ${ONNXRUNTIME_ROOT}/include

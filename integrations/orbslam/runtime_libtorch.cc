@@ -1,6 +1,6 @@
 // DescppEnhancer's network in LibTorch: a TorchScript file written by
-// `descpp export --preset orb --format torchscript` (its scans call descpp::selective_scan, which
-// selective_scan_op.cc registers).
+// `descpp export --preset orb --format torchscript` (its Mamba branches call descpp::mamba_conv_silu
+// and descpp::mamba_scan_gated, which mamba_ops.cc registers).
 #include <cstring>
 #include <stdexcept>
 #include <string>

@@ -3,8 +3,8 @@
 A rule ("bf16 where the CPU has AMX") is not enough: with bf16 matmuls, the casts around them can
 make a whole forward slower than fp32 on the same AMX machine, depending on N and the torch build.
 So where the CPU multiplies bf16 natively, the first ``Enhancer`` times both dtypes on the
-preset's network (about a second) and the choice is cached per CPU model, torch version, preset
-and thread count in ``<cache dir>/dtype.json``. CPUs without native bf16 always get fp32.
+preset's network (about a second) and the choice is cached per CPU model, torch and descpp
+version, preset and thread count in ``<cache dir>/dtype.json``. CPUs without native bf16 always get fp32.
 """
 from __future__ import annotations
 
@@ -38,7 +38,10 @@ def cpu_model() -> str:
 
 
 def cache_key(preset: str) -> str:
-    return f"{cpu_model()} | torch {torch.__version__} | {preset} | {torch.get_num_threads()} threads"
+    from . import __version__  # a release with other kernels measures afresh
+
+    return (f"{cpu_model()} | torch {torch.__version__} | descpp {__version__} | {preset} | "
+            f"{torch.get_num_threads()} threads")
 
 
 def _cache_file() -> Path:

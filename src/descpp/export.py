@@ -49,9 +49,9 @@ def export_onnx(model: DescPP, out: str | Path, opset: int = 18) -> Path:
 def export_torchscript(model: DescPP, out: str | Path, scan: str = "op") -> Path:
     """Write a TorchScript module (``torch.jit.load`` / LibTorch ``torch::jit::load``).
 
-    ``scan="op"`` records each Mamba scan as a call of the operator ``descpp::selective_scan``:
-    loading the file needs that operator registered (``import descpp`` in Python; the C++ kit's
-    library in LibTorch), which runs a compiled scan. ``scan="chunked"`` records the pure-PyTorch
+    ``scan="op"`` records each Mamba branch's fused kernels as calls of the operators
+    ``descpp::mamba_conv_silu`` and ``descpp::mamba_scan_gated`` (:mod:`descpp.ops.fused`): loading
+    the file needs them registered (``import descpp`` in Python; the C++ kit's library in LibTorch). ``scan="chunked"`` records the pure-PyTorch
     chunked scan instead: any LibTorch loads it, about 3x slower (ORB, N = 1000-2000).
     """
     if scan not in ("op", "chunked"):
@@ -71,8 +71,8 @@ def register(sub):
     p.add_argument("--format", choices=("onnx", "torchscript"), default="onnx")
     p.add_argument("--out", required=True)
     p.add_argument("--scan", choices=("op", "chunked"), default="op",
-                   help="TorchScript only: call the descpp::selective_scan operator (the C++ kit registers "
-                        "it) or record the plain-PyTorch chunked scan (loads in any LibTorch)")
+                   help="TorchScript only: call descpp's fused Mamba operators (the C++ kit registers "
+                        "them) or record the plain-PyTorch chunked scan (loads in any LibTorch)")
     p.add_argument("--check", action="store_true", help="compare the export with PyTorch at N = 1, 100, 1500")
     p.add_argument("--runtime", choices=("onnxruntime", "opencv"), default="onnxruntime",
                    help="what runs the ONNX graph for --check (opencv: cv2.dnn, OpenCV >= 5)")

@@ -52,22 +52,19 @@ class Mamba(nn.Module):
         return self.out_proj(y.to(x.dtype) * F.silu(z))
 
     def _use_fused(self, x: torch.Tensor) -> bool:
-        """The fused numba kernels serve CPU inference (no autograd, no graph being recorded)."""
-        return (not torch.is_grad_enabled() and x.device.type == "cpu" and self.scan_backend in ("auto", "numba")
-                and not exporting() and fused_inference_available())
+        """The fused operators serve CPU inference: eager with the numba scan; with the ``op``
+        backend also inside torch.compile and TorchScript traces (their graphs call the operators
+        by name). Never under autograd or for ONNX (whose export runs the chunked scan)."""
+        if torch.is_grad_enabled() or x.device.type != "cpu" or not fused_inference_available():
+            return False
+        if self.scan_backend == "op":
+            return not torch.onnx.is_in_onnx_export()
+        return self.scan_backend in ("auto", "numba") and not exporting()
 
     def _forward_fused(self, x: torch.Tensor) -> torch.Tensor:
         """Same result as the generic path (to float32 rounding), without its layout copies."""
-        from ..ops import mamba_numba
-
-        inner = self.out_proj.in_features
-        xz = self.in_proj(x).float().contiguous()
-        conv_w = self.conv1d.weight.detach().float()[:, 0].T.contiguous()      # (K, E)
-        u = torch.from_numpy(mamba_numba.conv_silu(xz.numpy(), conv_w.numpy(),
-                                                   self.conv1d.bias.detach().float().numpy(), inner))
-        x_dbl = self.x_proj(u).float().contiguous()
-        A_t = (-torch.exp(self.A_log.detach().float())).T.contiguous()
-        y = mamba_numba.scan_gated(u.numpy(), x_dbl.numpy(), self.dt_proj.weight.detach().float().T.contiguous().numpy(),
-                                   self.dt_proj.bias.detach().float().numpy(), A_t.numpy(),
-                                   self.D.detach().float().numpy(), xz.numpy())
-        return self.out_proj(torch.from_numpy(y).to(x.dtype))
+        xz = self.in_proj(x).float()
+        u = torch.ops.descpp.mamba_conv_silu(xz, self.conv1d.weight[:, 0].T, self.conv1d.bias)
+        y = torch.ops.descpp.mamba_scan_gated(u, self.x_proj(u), self.dt_proj.weight.T, self.dt_proj.bias,
+                                              -torch.exp(self.A_log.float()).T, self.D, xz)
+        return self.out_proj(y.to(x.dtype))

@@ -14,7 +14,7 @@ Backends:
 - ``op``: the registered operator ``descpp::selective_scan`` (with ``selective_scan_backward`` for
   autograd, so torch.compile sees the scan as two opaque calls). Graphs traced with it
   call the operator by name, so a C++ runtime that registers its own kernel under that name
-  (integrations/orbslam/selective_scan_op.cc, for LibTorch) runs its scan at compiled speed instead
+  (integrations/orbslam/mamba_ops.cc, for LibTorch) runs its scan at compiled speed instead
   of a traced chunked scan. In Python it runs the numba kernel (the chunked scan without numba).
 """
 from __future__ import annotations
