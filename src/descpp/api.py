@@ -144,8 +144,9 @@ class Enhancer:
         On CUDA (or with ``batch=True``) the images are padded at the end to the largest N and
         masked (AFT/attention ignore the padding; the causal Mamba scan never sees it), so each
         result equals its own :meth:`enhance` up to float rounding. On CPU one call per image is
-        as fast (two ORB images of ~1000 keypoints, Sapphire Rapids, 1 thread: fp32 429 ms as two
-        calls vs 468 ms batched, bf16 308 vs 304 ms), so ``batch=None`` batches on CUDA only.
+        as fast (two ORB images of ~1000 keypoints, Sapphire Rapids, descpp 0.2: 2 threads fp32
+        75-81 ms as two calls vs 75-77 ms batched, bf16 49-51 vs 44-59 ms over three runs; 1 thread
+        fp32 133 vs 139 ms, bf16 78 vs 88 ms), so ``batch=None`` batches on CUDA only.
         """
         if batch is None:
             batch = self.device.type == "cuda"

@@ -1,11 +1,25 @@
 """Vectorisable float32 math for the numba kernels (numba's ``np.exp`` calls a scalar libm routine
-without Intel's SVML, so loops that use it do not vectorise)."""
+without Intel's SVML, so loops that use it do not vectorise), and numba's threading layer.
+
+Every descpp numba kernel imports this module, so the threading layer is chosen here, before any
+parallel kernel runs: OpenMP first. Numba's default prefers TBB where it is installed (Debian's
+OpenCV pulls it in), and TBB workers beside torch's OpenMP threads measured no faster on 2 threads
+than on 1 (the scan at N = 2000: 13.3 ms with 2 TBB threads, 14.5 ms on 1 thread, 7.3 ms with 2
+OpenMP threads; torch's matmuls slowed down too). ``NUMBA_THREADING_LAYER`` or
+``NUMBA_THREADING_LAYER_PRIORITY`` in the environment still decide.
+"""
 from __future__ import annotations
 
+import os
+
+import numba
 import numpy as np
 from llvmlite import ir
 from numba import njit, types
 from numba.extending import intrinsic
+
+if not {"NUMBA_THREADING_LAYER", "NUMBA_THREADING_LAYER_PRIORITY"} & set(os.environ):
+    numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
 
 _LOG2E = np.float32(1.4426950408889634)
 _LN2_HI = np.float32(0.693359375)
