@@ -45,6 +45,9 @@ def _mamba_ssm_fn():
     return selective_scan_fn
 
 
+_HAS_NUMBA = _has("numba")
+
+
 def available_backends() -> list[str]:
     """Backends usable in this environment (``mamba_ssm`` also needs CUDA tensors)."""
     out = ["reference", "torch", "op"]
@@ -76,7 +79,7 @@ def resolve_backend(backend: str, device: torch.device) -> str:
 
 def fused_inference_available() -> bool:
     """Whether the fused inference kernels (:mod:`descpp.ops.mamba_numba`) can run here."""
-    return _has("numba")
+    return _HAS_NUMBA  # a constant: torch.compile traces this call (it warns on lru_cache'd ones)
 
 
 def exporting() -> bool:
