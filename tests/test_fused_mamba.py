@@ -1,4 +1,4 @@
-"""The fused inference kernels of the Mamba branch equal the generic (autograd) path."""
+"""The Mamba branch's fused kernels and their backward equal the generic path."""
 import pytest
 import torch
 import torch.nn.functional as F
@@ -21,8 +21,11 @@ def _random_mamba(dim, seed=0):
 
 
 def _generic(m, x):
-    with torch.enable_grad():  # the generic path runs whenever autograd is on
+    m.scan_backend = "reference"
+    try:
         return m(x).detach()
+    finally:
+        m.scan_backend = "auto"
 
 
 @pytest.mark.parametrize("dim,n,batch", [(40, 1, 1), (40, 2, 1), (40, 3, 2), (200, 97, 2), (256, 300, 1)])
@@ -39,14 +42,31 @@ def test_fused_mamba_equals_the_generic_path(dim, n, batch):
     assert (fused - generic).abs().max() <= 1e-5 * generic.abs().max()
 
 
-def test_fused_path_is_not_taken_for_training_or_other_backends():
+@pytest.mark.parametrize("dim,n,batch", [(40, 1, 1), (40, 37, 2), (200, 50, 1)])
+def test_fused_gradients_equal_the_reference_scans(dim, n, batch):
+    m = _random_mamba(dim)
+    x = torch.randn(batch, n, dim)
+    gy = torch.randn(batch, n, dim)
+
+    def grads(backend):
+        m.zero_grad()
+        m.scan_backend = backend
+        xx = x.clone().requires_grad_()
+        assert m._use_fused(xx) == (backend == "numba")
+        (m(xx) * gy).sum().backward()
+        return [xx.grad] + [p.grad.clone() for p in m.parameters()]
+
+    fused, ref = grads("numba"), grads("reference")
+    names = ["x"] + [name for name, _ in m.named_parameters()]
+    for name, a, b in zip(names, fused, ref):
+        assert (a - b).abs().max() <= 1e-5 * b.abs().max() + 1e-9, name
+
+
+def test_fused_path_is_not_taken_for_other_backends():
     m = _random_mamba(40)
-    x = torch.randn(1, 9, 40, requires_grad=True)
-    assert not m._use_fused(x)  # autograd on: the generic path, with the scan's backward
-    m(x).sum().backward()
-    assert x.grad is not None and torch.isfinite(x.grad).all()
-    with torch.no_grad():
-        m.scan_backend = "torch"
+    x = torch.randn(1, 9, 40)
+    for backend in ("torch", "reference"):
+        m.scan_backend = backend
         assert not m._use_fused(x)
 
 
@@ -57,8 +77,9 @@ def test_fused_network_output_in_fp32_and_bf16():
         fused = model(d, k)
         with torch.autocast("cpu", dtype=torch.bfloat16):
             fused_bf16 = model(d, k)
-    with torch.enable_grad():
-        generic = model(d, k).detach()
+    with torch.no_grad():
+        generic = model.set_scan_backend("reference")(d, k)
+    model.set_scan_backend("auto")
     torch.testing.assert_close(fused, generic, atol=2e-5, rtol=1e-4)
     assert fused_bf16.dtype == torch.float32
     assert ((fused_bf16 >= 0) == (generic >= 0)).float().mean() > 0.99

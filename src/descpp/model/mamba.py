@@ -52,19 +52,19 @@ class Mamba(nn.Module):
         return self.out_proj(y.to(x.dtype) * F.silu(z))
 
     def _use_fused(self, x: torch.Tensor) -> bool:
-        """The fused operators serve CPU inference: eager with the numba scan; with the ``op``
-        backend also inside torch.compile and TorchScript traces (their graphs call the operators
-        by name). Never under autograd or for ONNX (whose export runs the chunked scan)."""
-        if torch.is_grad_enabled() or x.device.type != "cpu" or not fused_inference_available():
+        """The fused operators (with their backward) run on CPU: eager with the numba scan; with
+        the ``op`` backend also inside torch.compile and TorchScript traces (their graphs call the
+        operators by name). Not for ONNX, whose export records the chunked scan."""
+        if x.device.type != "cpu" or not fused_inference_available():
             return False
         if self.scan_backend == "op":
             return not torch.onnx.is_in_onnx_export()
         return self.scan_backend in ("auto", "numba") and not exporting()
 
     def _forward_fused(self, x: torch.Tensor) -> torch.Tensor:
-        """Same result as the generic path (to float32 rounding), without its layout copies."""
+        """Same result and gradients as the generic path (to float32 rounding), without its layout copies."""
         xz = self.in_proj(x).float()
         u = torch.ops.descpp.mamba_conv_silu(xz, self.conv1d.weight[:, 0].T, self.conv1d.bias)
-        y = torch.ops.descpp.mamba_scan_gated(u, self.x_proj(u), self.dt_proj.weight.T, self.dt_proj.bias,
+        y = torch.ops.descpp.mamba_scan_gated(u, self.x_proj(u).float(), self.dt_proj.weight.T, self.dt_proj.bias,
                                               -torch.exp(self.A_log.float()).T, self.D, xz)
         return self.out_proj(y.to(x.dtype))

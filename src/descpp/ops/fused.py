@@ -2,8 +2,8 @@
 
 ``descpp::mamba_conv_silu`` and ``descpp::mamba_scan_gated`` run the numba kernels of
 :mod:`descpp.ops.mamba_numba`. As operators, eager calls and ``torch.compile`` graphs run the same
-kernels: inductor sees each as one opaque call and fuses the work around them. Inference only (no
-autograd formula): training takes the generic path of :class:`descpp.model.mamba.Mamba`.
+kernels: inductor sees each as one opaque call and fuses the work around them. Their backward
+operators (``*_backward``, numba too) recompute what they need instead of saving it.
 """
 from __future__ import annotations
 
@@ -48,3 +48,52 @@ def scan_gated(u: torch.Tensor, x_dbl: torch.Tensor, dt_weight: torch.Tensor, dt
 @scan_gated.register_fake
 def _(u, x_dbl, dt_weight, dt_bias, A_t, D, xz):
     return u.new_empty(u.shape, dtype=torch.float32)
+
+
+@torch.library.custom_op("descpp::mamba_conv_silu_backward", mutates_args=())
+def conv_silu_backward(xz: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor,
+                       gu: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Gradients of ``descpp::mamba_conv_silu`` w.r.t. (xz, weight, bias)."""
+    from . import mamba_numba
+
+    gxz, gw, gb = mamba_numba.conv_silu_backward(_np(xz), _np(weight), _np(bias), _np(gu))
+    return torch.from_numpy(gxz), torch.from_numpy(gw), torch.from_numpy(gb)
+
+
+@conv_silu_backward.register_fake
+def _(xz, weight, bias, gu):
+    return (xz.new_empty(xz.shape, dtype=torch.float32), weight.new_empty(weight.shape, dtype=torch.float32),
+            bias.new_empty(bias.shape, dtype=torch.float32))
+
+
+@torch.library.custom_op("descpp::mamba_scan_gated_backward", mutates_args=())
+def scan_gated_backward(u: torch.Tensor, x_dbl: torch.Tensor, dt_weight: torch.Tensor, dt_bias: torch.Tensor,
+                        A_t: torch.Tensor, D: torch.Tensor, xz: torch.Tensor, gy: torch.Tensor) -> list[torch.Tensor]:
+    """Gradients of ``descpp::mamba_scan_gated`` w.r.t. (u, x_dbl, dt_weight, dt_bias, A_t, D, xz)."""
+    import numba
+
+    from . import mamba_numba
+
+    args = [_np(t) for t in (u, x_dbl, dt_weight, dt_bias, A_t, D, xz, gy)]
+    return [torch.from_numpy(g) for g in mamba_numba.scan_gated_backward(*args, numba.get_num_threads())]
+
+
+@scan_gated_backward.register_fake
+def _(u, x_dbl, dt_weight, dt_bias, A_t, D, xz, gy):
+    return [t.new_empty(t.shape, dtype=torch.float32) for t in (u, x_dbl, dt_weight, dt_bias, A_t, D, xz)]
+
+
+def _save_inputs(ctx, inputs, output):
+    ctx.save_for_backward(*inputs)
+
+
+def _conv_silu_grad(ctx, gu):
+    return tuple(torch.ops.descpp.mamba_conv_silu_backward(*ctx.saved_tensors, gu))
+
+
+def _scan_gated_grad(ctx, gy):
+    return tuple(torch.ops.descpp.mamba_scan_gated_backward(*ctx.saved_tensors, gy))
+
+
+conv_silu.register_autograd(_conv_silu_grad, setup_context=_save_inputs)
+scan_gated.register_autograd(_scan_gated_grad, setup_context=_save_inputs)

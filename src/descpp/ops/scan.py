@@ -78,7 +78,7 @@ def resolve_backend(backend: str, device: torch.device) -> str:
 
 
 def fused_inference_available() -> bool:
-    """Whether the fused inference kernels (:mod:`descpp.ops.mamba_numba`) can run here."""
+    """Whether the Mamba branch's fused kernels (:mod:`descpp.ops.mamba_numba`) can run here."""
     return _HAS_NUMBA  # a constant: torch.compile traces this call (it warns on lru_cache'd ones)
 
 
