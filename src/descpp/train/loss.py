@@ -5,6 +5,8 @@ from dataclasses import dataclass
 
 import torch
 
+from ..ops.soft_histogram import soft_histograms
+
 POS_PX = 3.0
 NEG_PX = 16.0
 BINS = 10
@@ -52,17 +54,20 @@ def make_labels(warped: torch.Tensor, valid: torch.Tensor, candidates: torch.Ten
     return Labels(keep, pos[keep], neg[keep], neg.all(1).nonzero().squeeze(1))
 
 
-def descriptor_distances(a: torch.Tensor, b: torch.Tensor, binary: bool) -> tuple[torch.Tensor, float]:
-    """(A, D) x (M, D) -> (A, M) distances and the metric's maximum.
+def distance_map(dim: int, binary: bool) -> tuple[float, float, float]:
+    """The metric as an affine map of dot products: ``(offset, scale, max)`` with distance
+    ``offset + scale * a.b``.
 
     Binary: Hamming on ±1 vectors, (D - a.b) / 2 in [0, D]. Float: squared L2 of unit vectors,
     2 - 2 a.b in [0, 4].
     """
-    dot = a @ b.t()
-    if binary:
-        d = a.shape[1]
-        return (d - dot) * 0.5, float(d)
-    return (2.0 - 2.0 * dot).clamp_min(0.0), 4.0
+    return (dim * 0.5, -0.5, float(dim)) if binary else (2.0, -2.0, 4.0)
+
+
+def descriptor_distances(a: torch.Tensor, b: torch.Tensor, binary: bool) -> tuple[torch.Tensor, float]:
+    """(A, D) x (M, D) -> (A, M) distances (:func:`distance_map`, clamped at 0) and the metric's maximum."""
+    offset, scale, max_dist = distance_map(a.shape[1], binary)
+    return (offset + scale * (a @ b.t())).clamp_min(0.0), max_dist
 
 
 def soft_histogram(dist: torch.Tensor, mask: torch.Tensor, max_dist: float, bins: int = BINS) -> torch.Tensor:
@@ -84,19 +89,36 @@ def soft_histogram(dist: torch.Tensor, mask: torch.Tensor, max_dist: float, bins
 
 def fast_ap(dist: torch.Tensor, pos: torch.Tensor, neg: torch.Tensor, max_dist: float,
             bins: int = BINS) -> torch.Tensor:
-    """FastAP (Cakir et al.) per anchor from soft histograms of positives and negatives: (A,)."""
-    h_pos = soft_histogram(dist, pos, max_dist, bins)
-    h_neg = soft_histogram(dist, neg, max_dist, bins)
+    """FastAP (Cakir et al.) per anchor from soft histograms of positives and negatives: (A,).
+
+    On CPU both histograms come from one fused pass (:func:`descpp.ops.soft_histogram.soft_histograms`);
+    elsewhere from :func:`soft_histogram`'s torch ops.
+    """
+    if dist.device.type == "cpu":
+        return _ap_from_histograms(*soft_histograms(dist, pos, neg, max_dist, bins))
+    h_pos, h_neg = soft_histogram(dist, pos, max_dist, bins), soft_histogram(dist, neg, max_dist, bins)
+    return _ap_from_histograms(h_pos, h_neg, pos.sum(1).to(dist.dtype))
+
+
+def _ap_from_histograms(h_pos: torch.Tensor, h_neg: torch.Tensor, n_pos: torch.Tensor) -> torch.Tensor:
+    """(A, bins+1) histograms and (A,) positives' counts -> (A,) FastAP."""
     cum_pos = h_pos.cumsum(-1)
     cum_all = (h_pos + h_neg).cumsum(-1)
-    n_pos = pos.sum(1).to(dist.dtype)
     return (h_pos * cum_pos / cum_all.clamp_min(EPS)).sum(-1) / n_pos.clamp_min(1.0)
 
 
 def pair_ap(desc_a: torch.Tensor, desc_b: torch.Tensor, labels: Labels, binary: bool,
             bins: int = BINS) -> torch.Tensor:
-    """Per-anchor AP of anchors ``desc_a[labels.anchors]`` against all of ``desc_b``."""
-    dist, max_dist = descriptor_distances(desc_a[labels.anchors], desc_b, binary)
+    """Per-anchor AP of anchors ``desc_a[labels.anchors]`` against all of ``desc_b``: (A,).
+
+    On CPU the fused histograms read the dot products directly (no (A, M) distance matrix).
+    """
+    anchors = desc_a[labels.anchors]
+    if anchors.device.type == "cpu":
+        offset, scale, max_dist = distance_map(anchors.shape[1], binary)
+        return _ap_from_histograms(*soft_histograms(anchors @ desc_b.t(), labels.pos, labels.neg, max_dist,
+                                                    bins, offset=offset, scale=scale))
+    dist, max_dist = descriptor_distances(anchors, desc_b, binary)
     return fast_ap(dist, labels.pos, labels.neg, max_dist, bins)
 
 
