@@ -11,7 +11,10 @@ over contiguous channels (it vectorises) and a block's (S, BLOCK) state stays in
 kernels recompute the states instead of saving them in the forward pass.
 
 Indices into the arrays are unsigned so that numba's negative-index wraparound does not turn the
-vector loads into gathers.
+vector loads into gathers. The kernels use numpy's error model: under numba's default one every
+float division checks for a zero divisor and may raise, which keeps loops with a division (the
+sigmoids and softplus of the backward's per-step loops) scalar; no divisor here can be zero
+(1 + e >= 1, 2 + v >= 2). The softplus loop alone measured 389 -> 68 us per block and step sweep.
 """
 from __future__ import annotations
 
@@ -30,7 +33,7 @@ def _block(item, nblk, ne):
     return item // nblk, e0, min(np.uint64(BLOCK), np.uint64(ne) - e0)
 
 
-@njit(parallel=True, fastmath=True, cache=True)
+@njit(parallel=True, fastmath=True, error_model="numpy", cache=True)
 def conv_silu(xz, weight, bias, ne):
     """SiLU(causal depthwise conv) of channels ``[0, ne)`` of ``xz``.
 
@@ -67,7 +70,7 @@ def _dt_projection(x_dbl, dt_weight, dt_bias, b, t, e0, width, out):
             out[w] += dr * dt_weight[r, e0 + w]
 
 
-@njit(parallel=True, fastmath=True, cache=True)
+@njit(parallel=True, fastmath=True, error_model="numpy", cache=True)
 def scan_gated(u, x_dbl, dt_weight, dt_bias, At, D, xz):
     """``selective_scan(u, softplus(dt_proj(dt)), A, B, C, D) * SiLU(z)``.
 
@@ -111,7 +114,7 @@ def scan_gated(u, x_dbl, dt_weight, dt_bias, At, D, xz):
 BACKWARD_BLOCK = 64  # channels per backward work item (16 and 32 measured slower: shorter vector loops)
 
 
-@njit(parallel=True, fastmath=True, cache=True)
+@njit(parallel=True, fastmath=True, error_model="numpy", cache=True)
 def conv_silu_backward(xz, weight, bias, gu):
     """Gradients of :func:`conv_silu` given ``gu`` (Bt, L, E): (gxz (Bt, L, 2E) with zeros in the
     second half, gweight (K, E), gbias (E,))."""
@@ -150,7 +153,7 @@ def conv_silu_backward(xz, weight, bias, gu):
     return gxz, gw, gbias
 
 
-@njit(parallel=True, fastmath=True, cache=True)
+@njit(parallel=True, fastmath=True, error_model="numpy", cache=True)
 def scan_gated_backward(u, x_dbl, dt_weight, dt_bias, At, D, xz, gy, nwork):
     """Gradients of :func:`scan_gated` given ``gy`` (Bt, L, E), in its argument order:
     (gu, gx_dbl, gdt_weight, gdt_bias, gAt, gD, gxz with zeros in the first half).
@@ -179,7 +182,7 @@ def scan_gated_backward(u, x_dbl, dt_weight, dt_bias, At, D, xz, gy, nwork):
     return gu, g_part.sum(axis=0), gdw, gdb, gAt, gD, gxz
 
 
-@njit(fastmath=True, cache=True)
+@njit(fastmath=True, error_model="numpy", cache=True)
 def _scan_gated_backward_blocks(u, x_dbl, dt_weight, dt_bias, At, D, xz, gy, blk0, blk1,
                                 gu, gxz, gdw, gdb, gAt, gD, g_x):
     """Backward of channel blocks ``blk0 <= blk < blk1`` (a serial function: compiled inside

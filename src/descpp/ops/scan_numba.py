@@ -4,7 +4,8 @@ Layout: ``u``, ``dt`` are (Bt, E, L) contiguous float32 (one channel's sequence 
 ``A`` (E, S), ``B``, ``C`` (Bt, L, S), ``D`` (E,). One work item is one (batch, channel) pair; its
 16-wide state lives in registers and the loop over states vectorises (S = 16 fills an AVX-512 lane).
 The backward recomputes the states of one channel into a small (L, S) buffer instead of storing
-(Bt, E, L, S) states in the forward pass.
+(Bt, E, L, S) states in the forward pass. numpy's error model, as in :mod:`descpp.ops.mamba_numba`
+(numba's default checks every division for a zero divisor, which keeps such loops scalar).
 """
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ from numba import njit, prange
 from .numba_math import exp_neg
 
 
-@njit(parallel=True, fastmath=True, cache=True)
+@njit(parallel=True, fastmath=True, error_model="numpy", cache=True)
 def scan_forward(u, dt, A, B, C, D):
     nb, ne, nl = u.shape
     ns = A.shape[1]
@@ -37,7 +38,7 @@ def scan_forward(u, dt, A, B, C, D):
     return y
 
 
-@njit(fastmath=True, cache=True)
+@njit(fastmath=True, error_model="numpy", cache=True)
 def _backward_channels(u, dt, A, B, C, D, gy, b, e0, e1, gu, gdt, gA, gD, gb, gc):
     """Backward of channels ``e0 <= e < e1`` of batch ``b``; adds into ``gb``/``gc`` (L, S).
 
