@@ -4,11 +4,11 @@ import torch
 import torch.nn.functional as F
 
 from descpp.model.mamba import Mamba
-from descpp.ops.scan import fused_inference_available
+from descpp.ops.scan import fused_kernels_available
 
 from .conftest import random_model
 
-pytestmark = pytest.mark.skipif(not fused_inference_available(), reason="numba not installed")
+pytestmark = pytest.mark.skipif(not fused_kernels_available(), reason="numba not installed")
 
 
 def _random_mamba(dim, seed=0):

@@ -51,8 +51,9 @@ def export_torchscript(model: DescPP, out: str | Path, scan: str = "op") -> Path
 
     ``scan="op"`` records each Mamba branch's fused kernels as calls of the operators
     ``descpp::mamba_conv_silu`` and ``descpp::mamba_scan_gated`` (:mod:`descpp.ops.fused`): loading
-    the file needs them registered (``import descpp`` in Python; the C++ kit's library in LibTorch). ``scan="chunked"`` records the pure-PyTorch
-    chunked scan instead: any LibTorch loads it, about 3x slower (ORB, N = 1000-2000).
+    the file needs them registered (``import descpp`` in Python; the C++ kit's library in
+    LibTorch). ``scan="chunked"`` records the pure-PyTorch chunked scan instead: any LibTorch
+    loads it, about 3x slower (ORB, N = 1000-2000).
     """
     if scan not in ("op", "chunked"):
         raise ValueError(f"scan must be 'op' or 'chunked', got {scan!r}")

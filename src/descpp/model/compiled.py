@@ -2,8 +2,9 @@
 
 Inductor's CPU backend writes C++ and needs a compiler; the Mamba branch's fused kernels are traced
 as the registered operators of :mod:`descpp.ops.fused` (numba inside, with their backward), so the
-graph has no break and inductor fuses the element-wise work around them and the matmuls. The first call of a new input
-rank compiles (about a minute on 2 cores; inductor caches the result on disk for later processes).
+graph has no break and inductor fuses the element-wise work around them and the matmuls. The
+first call of a new input rank compiles (about a minute on 2 cores; inductor caches the result on
+disk for later processes).
 """
 from __future__ import annotations
 

@@ -7,7 +7,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..ops.scan import exporting, fused_inference_available, selective_scan
+from ..ops.scan import exporting, fused_kernels_available, selective_scan
 
 
 class Mamba(nn.Module):
@@ -55,7 +55,7 @@ class Mamba(nn.Module):
         """The fused operators (with their backward) run on CPU: eager with the numba scan; with
         the ``op`` backend also inside torch.compile and TorchScript traces (their graphs call the
         operators by name). Not for ONNX, whose export records the chunked scan."""
-        if x.device.type != "cpu" or not fused_inference_available():
+        if x.device.type != "cpu" or not fused_kernels_available():
             return False
         if self.scan_backend == "op":
             return not torch.onnx.is_in_onnx_export()

@@ -1,4 +1,4 @@
-"""The Mamba branch's fused inference kernels as registered operators.
+"""The Mamba branch's fused kernels (inference and training) as registered operators.
 
 ``descpp::mamba_conv_silu`` and ``descpp::mamba_scan_gated`` run the numba kernels of
 :mod:`descpp.ops.mamba_numba`. As operators, eager calls and ``torch.compile`` graphs run the same

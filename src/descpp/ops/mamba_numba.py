@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from .numba_math import exp_neg, silu, softplus
+from .numba_math import exp_neg, sigmoid, silu, softplus
 
 BLOCK = 128
 
@@ -139,9 +139,7 @@ def conv_silu_backward(xz, weight, bias, gu):
                             gpre[w] += weight[j, e0 + w] * xz[b, src, e0 + w]
                 for w in range(width):  # d silu(p) / dp = s (1 + p (1 - s)), s = sigmoid(p)
                     p = gpre[w]
-                    e = exp_neg(-abs(p))
-                    r = np.float32(1.0) / (np.float32(1.0) + e)
-                    s = r if p >= np.float32(0.0) else e * r
+                    s = sigmoid(p)
                     gpre[w] = gu[b, t, e0 + w] * s * (np.float32(1.0) + p * (np.float32(1.0) - s))
                     gbias[e0 + w] += gpre[w]
                 for j in range(nk):
@@ -218,9 +216,7 @@ def _scan_gated_backward_blocks(u, x_dbl, dt_weight, dt_bias, At, D, xz, gy, blk
                 for w in range(width):
                     x = gdelta[w]
                     delta[t, w] = softplus(x)
-                    e = exp_neg(-abs(x))
-                    rr = np.float32(1.0) / (np.float32(1.0) + e)
-                    sig[t, w] = rr if x >= np.float32(0.0) else e * rr
+                    sig[t, w] = sigmoid(x)
                     out[t, w] = D[e0 + w] * u[b, t, e0 + w]
                 for s in range(ns):
                     bs = x_dbl[b, t, np.uint64(nr + s)]
@@ -236,9 +232,7 @@ def _scan_gated_backward_blocks(u, x_dbl, dt_weight, dt_bias, At, D, xz, gy, blk
             for t in range(nl - 1, -1, -1):
                 for w in range(width):
                     z = xz[b, t, np.uint64(ne) + e0 + w]
-                    ez = exp_neg(-abs(z))
-                    rz = np.float32(1.0) / (np.float32(1.0) + ez)
-                    sz = rz if z >= np.float32(0.0) else ez * rz
+                    sz = sigmoid(z)
                     g = gy[b, t, e0 + w]
                     go[w] = g * z * sz
                     gxz[b, t, np.uint64(ne) + e0 + w] = g * out[t, w] * sz * (np.float32(1.0) + z * (np.float32(1.0) - sz))

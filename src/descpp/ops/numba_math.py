@@ -56,11 +56,17 @@ def exp_neg(x):
 
 
 @njit(inline="always", fastmath=True)
-def silu(x):
-    """x * sigmoid(x), float32, through :func:`exp_neg` of -|x|."""
+def sigmoid(x):
+    """1 / (1 + exp(-x)), float32, through :func:`exp_neg` of -|x| (no overflow for either sign)."""
     e = exp_neg(-abs(x))
     r = np.float32(1.0) / (np.float32(1.0) + e)
-    return x * (r if x >= np.float32(0.0) else e * r)
+    return r if x >= np.float32(0.0) else e * r
+
+
+@njit(inline="always", fastmath=True)
+def silu(x):
+    """x * sigmoid(x), float32."""
+    return x * sigmoid(x)
 
 
 @njit(inline="always", fastmath=True)

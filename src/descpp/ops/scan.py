@@ -45,13 +45,14 @@ def _mamba_ssm_fn():
     return selective_scan_fn
 
 
+# A constant, not a call: torch.compile traces the checks below (it warns on lru_cache'd calls).
 _HAS_NUMBA = _has("numba")
 
 
 def available_backends() -> list[str]:
     """Backends usable in this environment (``mamba_ssm`` also needs CUDA tensors)."""
     out = ["reference", "torch", "op"]
-    if _has("numba"):
+    if _HAS_NUMBA:
         out.insert(1, "numba")
     if torch.cuda.is_available() and _mamba_ssm_fn() is not None:
         out.append("mamba_ssm")
@@ -63,12 +64,12 @@ def resolve_backend(backend: str, device: torch.device) -> str:
     if backend == "auto":
         if device.type == "cuda":
             return "mamba_ssm" if _mamba_ssm_fn() is not None else "torch"
-        if device.type == "cpu" and _has("numba") and not exporting():
+        if device.type == "cpu" and _HAS_NUMBA and not exporting():
             return "numba"
         return "torch"
     if backend not in BACKENDS:
         raise ValueError(f"unknown scan backend {backend!r}; choose from {('auto',) + BACKENDS}")
-    if backend == "numba" and (device.type != "cpu" or not _has("numba")):
+    if backend == "numba" and (device.type != "cpu" or not _HAS_NUMBA):
         raise ValueError("the numba scan backend needs CPU tensors and the numba package")
     if backend == "op" and device.type != "cpu":
         raise ValueError("the op scan backend (descpp::selective_scan) has a CPU kernel only")
@@ -77,9 +78,10 @@ def resolve_backend(backend: str, device: torch.device) -> str:
     return backend
 
 
-def fused_inference_available() -> bool:
-    """Whether the Mamba branch's fused kernels (:mod:`descpp.ops.mamba_numba`) can run here."""
-    return _HAS_NUMBA  # a constant: torch.compile traces this call (it warns on lru_cache'd ones)
+def fused_kernels_available() -> bool:
+    """Whether the Mamba branch's fused kernels (:mod:`descpp.ops.mamba_numba`), forward and
+    backward, can run here."""
+    return _HAS_NUMBA
 
 
 def exporting() -> bool:
@@ -225,7 +227,7 @@ class _NumbaScan(torch.autograd.Function):
 def _selective_scan_op(u: torch.Tensor, delta: torch.Tensor, A: torch.Tensor, B: torch.Tensor,
                        C: torch.Tensor, D: torch.Tensor) -> torch.Tensor:
     """Python kernel of ``descpp::selective_scan`` (float32 CPU tensors, shapes as above)."""
-    if _has("numba"):
+    if _HAS_NUMBA:
         return _numba_forward(_numba_args(u, delta, A, B, C, D)).contiguous()
     return scan_chunked(u, delta, A, B, C, D, CHUNK).contiguous()
 
@@ -239,7 +241,7 @@ def _(u, delta, A, B, C, D):
 def _selective_scan_backward_op(gy: torch.Tensor, u: torch.Tensor, delta: torch.Tensor, A: torch.Tensor,
                                 B: torch.Tensor, C: torch.Tensor, D: torch.Tensor) -> list[torch.Tensor]:
     """Gradients of ``descpp::selective_scan`` w.r.t. (u, delta, A, B, C, D), contiguous."""
-    if _has("numba"):
+    if _HAS_NUMBA:
         grads = _numba_backward(_numba_args(u, delta, A, B, C, D), gy)
     else:
         with torch.enable_grad():
