@@ -1,5 +1,6 @@
 import json
 
+from descpp.api import Enhancer
 from descpp.cli import main
 
 
@@ -21,6 +22,8 @@ def test_bench_json_schema(tmp_path, capsys):
     assert set(res["matmul_floor_ms"]) == {"fp32", "bf16"}
     assert set(res["matmul_floor_ms"]["fp32"]) == {"16", "32"}
     assert [p["n_features"] for p in res["pipeline"]] == [1000, 2000]
+    # the pipeline runs in the dtype users get (``auto``), not the last one benchmarked
+    assert {p["dtype"] for p in res["pipeline"]} == {Enhancer("orb", weights=None).dtype}
     assert (tmp_path / "b.png").stat().st_size > 1000
     assert "| mamba-afts | fp32 |" in (tmp_path / "b.md").read_text()
 

@@ -6,8 +6,8 @@
 //  - descpp::selective_scan(u, delta, A, B, C, D): the scan alone (exports of models without them):
 //      h_t = exp(delta_t * A) * h_{t-1} + delta_t * B_t * u_t,   y_t = <C_t, h_t> + D * u_t
 //    u, delta (Bt, L, E); A (E, S); B, C (Bt, L, S); D (E,) -> y (Bt, L, E).
-// Polynomial exp/log the compiler vectorises (-ffast-math); the fused kernels run over blocks of
-// contiguous channels in the network's own (Bt, L, E) layout.
+// Polynomial exp/log the compiler vectorises (-ffast-math); the fused kernels work in the network's
+// own (Bt, L, E) layout, the scan over blocks of contiguous channels, the convolution over rows.
 #include <ATen/Parallel.h>
 #include <torch/library.h>
 #include <torch/torch.h>
@@ -20,23 +20,29 @@
 
 namespace {
 
-// exp(x) for x <= 0 (delta > 0, A < 0): 2^n * p(r), |r| <= ln2 / 2 (Cephes' expf polynomial).
-inline float ExpNonPositive(float x) {
-  x = x < -87.0f ? -87.0f : x;
-  const float n = std::floor(x * 1.4426950408889634f + 0.5f);
-  const float r = x - n * 0.693359375f - n * -2.12194440e-4f;
-  float p = 1.9875691500e-4f;
-  p = p * r + 1.3981999507e-3f;
-  p = p * r + 8.3334519073e-3f;
-  p = p * r + 4.1665795894e-2f;
-  p = p * r + 1.6666665459e-1f;
-  p = p * r + 5.0000001201e-1f;
-  p = p * r * r + r + 1.0f;
-  const int32_t bits = static_cast<int32_t>(n + 127.0f) << 23;
+constexpr float kLog2E = 1.4426950408889634f;
+
+// 2^y for y <= 0: 2^n * p(y - n), n = rint(y), p of degree 6 (descpp/ops/numba_math.py, the same
+// coefficients); 2^-126 below -126.
+inline float Exp2NonPositive(float y) {
+  y = y < -126.0f ? -126.0f : y;
+  const float n = std::rint(y);
+  const float f = y - n;
+  float p = 0.00015337577497120947f;
+  p = p * f + 0.0013399859890341759f;
+  p = p * f + 0.009618519805371761f;
+  p = p * f + 0.05550329014658928f;
+  p = p * f + 0.24022646248340607f;
+  p = p * f + 0.6931471824645996f;
+  p = p * f + 1.0f;
+  const int32_t bits = (static_cast<int32_t>(n) + 127) << 23;
   float scale;
   std::memcpy(&scale, &bits, sizeof(scale));
   return p * scale;
 }
+
+// exp(x) for x <= 0 (delta > 0, A < 0).
+inline float ExpNonPositive(float x) { return Exp2NonPositive(x * kLog2E); }
 
 inline float SiLU(float x) {
   const float e = ExpNonPositive(-std::fabs(x));
@@ -59,6 +65,7 @@ inline float Softplus(float x) {
 }
 
 constexpr int64_t kBlock = 128;  // channels per work item: its (S, kBlock) state stays in L1
+constexpr int64_t kConvRows = 64;  // time steps per work item of the convolution
 
 at::Tensor Float32(const at::Tensor& t) { return t.to(at::kFloat).contiguous(); }
 
@@ -73,25 +80,21 @@ at::Tensor MambaConvSiluCpu(const at::Tensor& xz_in, const at::Tensor& weight_in
   at::Tensor out = at::empty({nb, nl, ne}, xz.options());
   const float *px = xz.data_ptr<float>(), *pw = weight.data_ptr<float>(), *pb = bias.data_ptr<float>();
   float* po = out.data_ptr<float>();
-  const int64_t nblk = (ne + kBlock - 1) / kBlock;
-  at::parallel_for(0, nb * nblk, 1, [&](int64_t begin, int64_t end) {
-    for (int64_t item = begin; item < end; ++item) {
-      const int64_t b = item / nblk, e0 = (item % nblk) * kBlock, width = std::min(kBlock, ne - e0);
-      for (int64_t t = 0; t < nl; ++t) {
-        float* o = po + (b * nl + t) * ne + e0;
+  // Whole rows, as the numba kernel: a row-major sweep streams xz.
+  at::parallel_for(0, nb * nl, kConvRows, [&](int64_t begin, int64_t end) {
+    for (int64_t row = begin; row < end; ++row) {
+      const int64_t t = row % nl;
+      float* o = po + row * ne;
 #pragma omp simd
-        for (int64_t w = 0; w < width; ++w) o[w] = pb[e0 + w];
-        for (int64_t j = 0; j < nk; ++j) {
-          const int64_t src = t - (nk - 1) + j;
-          if (src < 0) continue;
-          const float* x = px + (b * nl + src) * nx + e0;
-          const float* wj = pw + j * ne + e0;
+      for (int64_t e = 0; e < ne; ++e) o[e] = pb[e];
+      for (int64_t j = std::max<int64_t>(0, nk - 1 - t); j < nk; ++j) {
+        const float* x = px + (row - (nk - 1) + j) * nx;
+        const float* wj = pw + j * ne;
 #pragma omp simd
-          for (int64_t w = 0; w < width; ++w) o[w] += wj[w] * x[w];
-        }
-#pragma omp simd
-        for (int64_t w = 0; w < width; ++w) o[w] = SiLU(o[w]);
+        for (int64_t e = 0; e < ne; ++e) o[e] += wj[e] * x[e];
       }
+#pragma omp simd
+      for (int64_t e = 0; e < ne; ++e) o[e] = SiLU(o[e]);
     }
   });
   return out;
@@ -121,11 +124,13 @@ at::Tensor MambaScanGatedCpu(const at::Tensor& u_in, const at::Tensor& x_dbl_in,
   float* py = y.data_ptr<float>();
   const int64_t nx = nr + 2 * ns, nblk = (ne + kBlock - 1) / kBlock;
   at::parallel_for(0, nb * nblk, 1, [&](int64_t begin, int64_t end) {
-    std::vector<float> h(ns * kBlock);
+    std::vector<float> h(ns * kBlock), a2(ns * kBlock);
     float dt[kBlock], du[kBlock], acc[kBlock];
     for (int64_t item = begin; item < end; ++item) {
       const int64_t b = item / nblk, e0 = (item % nblk) * kBlock, width = std::min(kBlock, ne - e0);
       std::fill(h.begin(), h.end(), 0.0f);
+      for (int64_t s = 0; s < ns; ++s)  // the decays are 2^(delta * A log2(e))
+        for (int64_t w = 0; w < width; ++w) a2[s * kBlock + w] = pa[s * ne + e0 + w] * kLog2E;
       for (int64_t t = 0; t < nl; ++t) {
         const int64_t row = b * nl + t;
         const float* xd = pxd + row * nx;
@@ -147,11 +152,11 @@ at::Tensor MambaScanGatedCpu(const at::Tensor& u_in, const at::Tensor& x_dbl_in,
         }
         for (int64_t s = 0; s < ns; ++s) {
           const float bs = xd[nr + s], cs = xd[nr + ns + s];
-          const float* as = pa + s * ne + e0;
+          const float* as = a2.data() + s * kBlock;
           float* hs = h.data() + s * kBlock;
 #pragma omp simd
           for (int64_t w = 0; w < width; ++w) {
-            const float hv = ExpNonPositive(dt[w] * as[w]) * hs[w] + du[w] * bs;
+            const float hv = Exp2NonPositive(dt[w] * as[w]) * hs[w] + du[w] * bs;
             hs[w] = hv;
             acc[w] += cs * hv;
           }

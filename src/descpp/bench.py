@@ -129,12 +129,13 @@ def run_benchmark(preset: str = "orb", blocks=BLOCKS, sizes=(500, 1000, 2000, 40
            "results": results, "matmul_tflops": {k: v / 1e12 for k, v in throughput.items()},
            "matmul_floor_ms": floors, "matmul_floor_block": blocks[0]}
     if pipeline_sizes:
-        out["pipeline"] = pipeline_cost(preset, pipeline_sizes, device, dtypes[-1], repeats=max(3, repeats // 2))
+        out["pipeline"] = pipeline_cost(preset, pipeline_sizes, device, "auto", repeats=max(3, repeats // 2))
     return out
 
 
-def pipeline_cost(preset: str, sizes, device, dtype: str, repeats: int = 5) -> list[dict]:
-    """Per-frame cost of extract + enhance + match on a 640 x 480 photo (ORB preset only)."""
+def pipeline_cost(preset: str, sizes, device, dtype: str = "auto", repeats: int = 5) -> list[dict]:
+    """Per-frame cost of extract + enhance + match on a 640 x 480 photo (ORB preset only), in the
+    dtype an ``Enhancer`` takes by default unless ``dtype`` says otherwise."""
     if preset != "orb":
         return []
     import cv2
@@ -156,7 +157,7 @@ def pipeline_cost(preset: str, sizes, device, dtype: str, repeats: int = 5) -> l
         enhanced = enh.enhance(feats)
         t_match = time_call(lambda: match(enhanced["descriptors"], other["descriptors"]), device, repeats, 1)
         med = statistics.median
-        rows.append({"n_features": n, "keypoints": len(feats["keypoints"]), "dtype": dtype,
+        rows.append({"n_features": n, "keypoints": len(feats["keypoints"]), "dtype": enh.dtype,
                      "extract_ms": med(t_ext), "enhance_ms": med(t_enh), "match_ms": med(t_match),
                      "total_ms": med(t_ext) + med(t_enh) + med(t_match)})
     return rows

@@ -54,9 +54,11 @@ def _(u, x_dbl, dt_weight, dt_bias, A_t, D, xz):
 def conv_silu_backward(xz: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor,
                        gu: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Gradients of ``descpp::mamba_conv_silu`` w.r.t. (xz, weight, bias)."""
+    import numba
+
     from . import mamba_numba
 
-    gxz, gw, gb = mamba_numba.conv_silu_backward(_np(xz), _np(weight), _np(bias), _np(gu))
+    gxz, gw, gb = mamba_numba.conv_silu_backward(_np(xz), _np(weight), _np(bias), _np(gu), numba.get_num_threads())
     return torch.from_numpy(gxz), torch.from_numpy(gw), torch.from_numpy(gb)
 
 

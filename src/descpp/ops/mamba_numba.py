@@ -21,9 +21,10 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from .numba_math import exp_neg, sigmoid, silu, softplus
+from .numba_math import LOG2E, exp2_neg, sigmoid, silu, softplus
 
 BLOCK = 128
+BACKWARD_BLOCK = 64  # channels per backward work item (16 and 32 measured slower: shorter vector loops)
 
 
 @njit(inline="always")
@@ -33,29 +34,48 @@ def _block(item, nblk, ne):
     return item // nblk, e0, min(np.uint64(BLOCK), np.uint64(ne) - e0)
 
 
+CONV_ROWS = 64  # time steps per work item of the convolution kernels
+
+
+@njit(inline="always")
+def _rows(item, nchunk, nl):
+    """Work item -> (batch, first step, end step) of its chunk of time steps."""
+    t0 = (item % nchunk) * CONV_ROWS
+    return item // nchunk, t0, min(nl, t0 + CONV_ROWS)
+
+
+@njit(inline="always", fastmath=True)
+def _conv_row(xz, weight, bias, b, t, row):
+    """row[:E] = the causal depthwise conv of (b, t), before the SiLU (weight (K, E), bias (E,))."""
+    nk, ne = weight.shape
+    for e in range(ne):
+        row[e] = bias[e]
+    for j in range(max(0, nk - 1 - t), nk):
+        src = xz[b, t - (nk - 1) + j]
+        for e in range(ne):
+            row[e] += weight[j, e] * src[e]
+
+
 @njit(parallel=True, fastmath=True, error_model="numpy", cache=True)
 def conv_silu(xz, weight, bias, ne):
     """SiLU(causal depthwise conv) of channels ``[0, ne)`` of ``xz``.
 
     Args: xz (Bt, L, >= ne) float32 C-contiguous; weight (K, ne) (taps first, the last tap at the
-    current step); bias (ne,). Returns (Bt, L, ne) float32.
+    current step); bias (ne,). Returns (Bt, L, ne) float32. Work items are chunks of whole rows, so
+    each sweeps ``xz`` and the output in order; blocks of channels over all steps had touched every
+    4 KB row of ``xz`` once per block (Skylake-SP, E = 512: L = 2000 forward 2.5 -> 1.7 ms on 2
+    threads; L = 1024 backward 3.5 -> 2.4 ms on 2 threads, 7 -> 3.9 ms on 1).
     """
     nb, nl = xz.shape[0], xz.shape[1]
-    nk = weight.shape[0]
     out = np.empty((nb, nl, ne), dtype=np.float32)
-    nblk = (ne + BLOCK - 1) // BLOCK
-    for item in prange(nb * nblk):
-        b, e0, width = _block(item, nblk, ne)
-        for t in range(nl):
-            for w in range(width):
-                out[b, t, e0 + w] = bias[e0 + w]
-            for j in range(nk):
-                src = t - (nk - 1) + j
-                if src >= 0:
-                    for w in range(width):
-                        out[b, t, e0 + w] += weight[j, e0 + w] * xz[b, src, e0 + w]
-            for w in range(width):
-                out[b, t, e0 + w] = silu(out[b, t, e0 + w])
+    nchunk = (nl + CONV_ROWS - 1) // CONV_ROWS
+    for item in prange(nb * nchunk):
+        b, t0, t1 = _rows(item, nchunk, nl)
+        for t in range(t0, t1):
+            row = out[b, t]
+            _conv_row(xz, weight, bias, b, t, row)
+            for e in range(ne):
+                row[e] = silu(row[e])
     return out
 
 
@@ -68,6 +88,16 @@ def _dt_projection(x_dbl, dt_weight, dt_bias, b, t, e0, width, out):
         dr = x_dbl[b, t, np.uint64(r)]
         for w in range(width):
             out[w] += dr * dt_weight[r, e0 + w]
+
+
+@njit(inline="always")
+def _log2_decay_rates(At, e0, width):
+    """(S, BLOCK) copy of A's channels e0 .. e0 + width times log2(e): the decays are 2^(delta a2)."""
+    a2 = np.empty((At.shape[0], max(BLOCK, BACKWARD_BLOCK)), dtype=np.float32)
+    for s in range(At.shape[0]):
+        for w in range(width):
+            a2[s, w] = At[s, e0 + w] * LOG2E
+    return a2
 
 
 @njit(parallel=True, fastmath=True, error_model="numpy", cache=True)
@@ -88,6 +118,7 @@ def scan_gated(u, x_dbl, dt_weight, dt_bias, At, D, xz):
     for item in prange(nb * nblk):
         b, e0, width = _block(item, nblk, ne)
         h = np.zeros((ns, BLOCK), dtype=np.float32)
+        a2 = _log2_decay_rates(At, e0, width)
         dt = np.empty(BLOCK, dtype=np.float32)
         du = np.empty(BLOCK, dtype=np.float32)
         acc = np.empty(BLOCK, dtype=np.float32)
@@ -103,7 +134,7 @@ def scan_gated(u, x_dbl, dt_weight, dt_bias, At, D, xz):
                 bs = x_dbl[b, t, b0 + np.uint64(s)]
                 cs = x_dbl[b, t, c0 + np.uint64(s)]
                 for w in range(width):
-                    hv = exp_neg(dt[w] * At[s, e0 + w]) * h[s, w] + du[w] * bs
+                    hv = exp2_neg(dt[w] * a2[s, w]) * h[s, w] + du[w] * bs
                     h[s, w] = hv
                     acc[w] += cs * hv
             for w in range(width):
@@ -111,44 +142,53 @@ def scan_gated(u, x_dbl, dt_weight, dt_bias, At, D, xz):
     return y
 
 
-BACKWARD_BLOCK = 64  # channels per backward work item (16 and 32 measured slower: shorter vector loops)
-
-
 @njit(parallel=True, fastmath=True, error_model="numpy", cache=True)
-def conv_silu_backward(xz, weight, bias, gu):
+def conv_silu_backward(xz, weight, bias, gu, nwork):
     """Gradients of :func:`conv_silu` given ``gu`` (Bt, L, E): (gxz (Bt, L, 2E) with zeros in the
-    second half, gweight (K, E), gbias (E,))."""
+    second half, gweight (K, E), gbias (E,)).
+
+    Two row-major sweeps (see :func:`conv_silu`): the first writes the gradient of the
+    pre-activation and each of ``nwork`` workers sums its rows' share of gweight and gbias; the
+    second gathers gxz from the taps that read each row.
+    """
     nb, nl, nx = xz.shape
     nk, ne = weight.shape
-    gxz = np.zeros((nb, nl, nx), dtype=np.float32)
-    gw = np.zeros((nk, ne), dtype=np.float32)
-    gbias = np.zeros(ne, dtype=np.float32)
-    nblk = (ne + BACKWARD_BLOCK - 1) // BACKWARD_BLOCK
-    for blk in prange(nblk):
-        e0 = np.uint64(blk) * np.uint64(BACKWARD_BLOCK)
-        width = min(np.uint64(BACKWARD_BLOCK), np.uint64(ne) - e0)
-        gpre = np.empty(BACKWARD_BLOCK, dtype=np.float32)
-        for b in range(nb):
-            for t in range(nl):
-                for w in range(width):
-                    gpre[w] = bias[e0 + w]
-                for j in range(nk):
-                    src = t - (nk - 1) + j
-                    if src >= 0:
-                        for w in range(width):
-                            gpre[w] += weight[j, e0 + w] * xz[b, src, e0 + w]
-                for w in range(width):  # d silu(p) / dp = s (1 + p (1 - s)), s = sigmoid(p)
-                    p = gpre[w]
+    gpre = np.empty((nb, nl, ne), dtype=np.float32)
+    gxz = np.empty((nb, nl, nx), dtype=np.float32)
+    nchunk = (nl + CONV_ROWS - 1) // CONV_ROWS
+    nitem = nb * nchunk
+    nwork = max(1, min(nwork, nitem))
+    per = (nitem + nwork - 1) // nwork
+    gw_part = np.zeros((nwork, nk, ne), dtype=np.float32)
+    gb_part = np.zeros((nwork, ne), dtype=np.float32)
+    for wk in prange(nwork):
+        gw, gbias = gw_part[wk], gb_part[wk]
+        for item in range(wk * per, min(nitem, (wk + 1) * per)):
+            b, t0, t1 = _rows(item, nchunk, nl)
+            for t in range(t0, t1):
+                g = gpre[b, t]
+                _conv_row(xz, weight, bias, b, t, g)
+                gut = gu[b, t]
+                for e in range(ne):  # d silu(p) / dp = s (1 + p (1 - s)), s = sigmoid(p)
+                    p = g[e]
                     s = sigmoid(p)
-                    gpre[w] = gu[b, t, e0 + w] * s * (np.float32(1.0) + p * (np.float32(1.0) - s))
-                    gbias[e0 + w] += gpre[w]
-                for j in range(nk):
-                    src = t - (nk - 1) + j
-                    if src >= 0:
-                        for w in range(width):
-                            gxz[b, src, e0 + w] += weight[j, e0 + w] * gpre[w]
-                            gw[j, e0 + w] += xz[b, src, e0 + w] * gpre[w]
-    return gxz, gw, gbias
+                    g[e] = gut[e] * s * (np.float32(1.0) + p * (np.float32(1.0) - s))
+                    gbias[e] += g[e]
+                for j in range(max(0, nk - 1 - t), nk):
+                    src = xz[b, t - (nk - 1) + j]
+                    for e in range(ne):
+                        gw[j, e] += src[e] * g[e]
+    for item in prange(nitem):
+        b, t0, t1 = _rows(item, nchunk, nl)
+        for t in range(t0, t1):  # row t feeds steps t .. t + K - 1 through taps K - 1 .. 0
+            row = gxz[b, t]
+            for e in range(nx):
+                row[e] = np.float32(0.0)
+            for j in range(max(0, t + nk - nl), nk):
+                g = gpre[b, t + (nk - 1) - j]
+                for e in range(ne):
+                    row[e] += weight[j, e] * g[e]
+    return gxz, gw_part.sum(axis=0), gb_part.sum(axis=0)
 
 
 @njit(parallel=True, fastmath=True, error_model="numpy", cache=True)
@@ -210,6 +250,7 @@ def _scan_gated_backward_blocks(u, x_dbl, dt_weight, dt_bias, At, D, xz, gy, blk
         l_gdw[:] = 0.0
         l_gD[:] = 0.0
         l_gdb[:] = 0.0
+        a2 = _log2_decay_rates(At, e0, width)
         for b in range(nb):
             for t in range(nl):  # recompute delta, decays, states and the scan output
                 _dt_projection(x_dbl, dt_weight, dt_bias, b, t, e0, width, gdelta)
@@ -223,7 +264,7 @@ def _scan_gated_backward_blocks(u, x_dbl, dt_weight, dt_bias, At, D, xz, gy, blk
                     cs = x_dbl[b, t, np.uint64(nr + ns + s)]
                     for w in range(width):
                         d = delta[t, w]
-                        a = exp_neg(d * At[s, e0 + w])
+                        a = exp2_neg(d * a2[s, w])
                         dec[t, s, w] = a
                         hv = a * hs[t, s, w] + d * u[b, t, e0 + w] * bs
                         hs[t + 1, s, w] = hv

@@ -21,9 +21,11 @@ from numba.extending import intrinsic
 if not {"NUMBA_THREADING_LAYER", "NUMBA_THREADING_LAYER_PRIORITY"} & set(os.environ):
     numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
 
-_LOG2E = np.float32(1.4426950408889634)
-_LN2_HI = np.float32(0.693359375)
-_LN2_LO = np.float32(-2.12194440e-4)
+LOG2E = np.float32(1.4426950408889634)
+# 2^f on [-1/2, 1/2], degree 6, least squares on Chebyshev nodes: relative error 2.6e-9 (1e-7, about
+# one float32 rounding, when evaluated in float32)
+_P0, _P1, _P2, _P3 = np.float32(1.0), np.float32(0.6931471824645996), np.float32(0.24022646248340607), np.float32(0.05550329014658928)
+_P4, _P5, _P6 = np.float32(0.009618519805371761), np.float32(0.0013399859890341759), np.float32(0.00015337577497120947)
 
 
 @intrinsic
@@ -38,21 +40,29 @@ def _int_as_float(typingctx, i):
 
 
 @njit(inline="always", fastmath=True)
-def exp_neg(x):
-    """exp(x) for float32 x <= 0 (Cephes-style: 2^n * p(r), |r| <= ln2/2); 0 below -87."""
-    x = max(x, np.float32(-87.0))
-    n = np.floor(x * _LOG2E + np.float32(0.5))
-    r = x - n * _LN2_HI - n * _LN2_LO
-    p = np.float32(1.9875691500e-4)
-    p = p * r + np.float32(1.3981999507e-3)
-    p = p * r + np.float32(8.3334519073e-3)
-    p = p * r + np.float32(4.1665795894e-2)
-    p = p * r + np.float32(1.6666665459e-1)
-    p = p * r + np.float32(5.0000001201e-1)
-    p = p * r * r + r + np.float32(1.0)
+def exp2_neg(y):
+    """2^y for float32 y <= 0: 2^n * p(y - n) with n = rint(y); 2^-126 below -126.
+
+    Taking base 2 saves the range reduction's multiply-add of exp (Cody-Waite's ln 2 split); callers
+    that scale by log2(e) outside their loops (the scans' A) pay nothing for the change of base.
+    """
+    y = max(y, np.float32(-126.0))
+    n = np.rint(y)
+    f = y - n
+    p = _P6 * f + _P5
+    p = p * f + _P4
+    p = p * f + _P3
+    p = p * f + _P2
+    p = p * f + _P1
+    p = p * f + _P0
     # 2^n via the exponent bits: n in [-126, 0] here.
-    bits = np.int32(n + np.float32(127.0)) << 23
-    return p * _int_as_float(bits)
+    return p * _int_as_float((np.int32(n) + np.int32(127)) << 23)
+
+
+@njit(inline="always", fastmath=True)
+def exp_neg(x):
+    """exp(x) for float32 x <= 0, as :func:`exp2_neg` of x log2(e)."""
+    return exp2_neg(x * LOG2E)
 
 
 @njit(inline="always", fastmath=True)
