@@ -1,4 +1,5 @@
 """The Mamba branch's fused kernels and their backward equal the generic path."""
+import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
@@ -99,3 +100,29 @@ def test_vector_math_matches_torch():
     x = torch.cat([torch.linspace(-100, 100, 20001), torch.tensor([0.0, -1e-8, 1e-8, -87.5, 88.0])])
     torch.testing.assert_close(torch.from_numpy(apply(x.numpy(), 0)), F.softplus(x), atol=1e-6, rtol=2e-6)
     torch.testing.assert_close(torch.from_numpy(apply(x.numpy(), 1)), F.silu(x), atol=1e-6, rtol=2e-6)
+
+
+def test_exp2_and_exp_are_float32_accurate_for_non_positive_arguments():
+    """The scans' decays: 2^y within ~2 float32 roundings over the whole range they meet, rounding
+    boundaries (y = n +- 1/2) included, exp(x) within what the change of base adds, and both clamped
+    (not garbage) below 2^-126."""
+    from descpp.ops import numba_math
+    from numba import njit
+
+    @njit(fastmath=True)
+    def apply(x, base2):
+        out = np.empty_like(x)
+        for i in range(x.size):
+            out[i] = numba_math.exp2_neg(x[i]) if base2 else numba_math.exp_neg(x[i])
+        return out
+
+    y = np.concatenate([np.linspace(-126, 0, 200_001), np.arange(-125, 0) + 0.5, np.arange(-125, 0) - 0.5,
+                        [0.0, -1e-9, -0.5, -1.0]]).astype(np.float32)
+    exact = np.exp2(y.astype(np.float64))
+    assert np.abs(apply(y, True) / exact - 1).max() < 2.5e-7
+    x = (y * np.float32(np.log(2))).astype(np.float32)  # exp over [-87.3, 0]
+    # x log2(e) rounds once (relative 2^-24), which costs up to |x| 2^-24 relative, as rounding x itself would
+    err = np.abs(apply(x, False) / np.exp(x.astype(np.float64)) - 1)
+    assert np.all(err < 2.5e-7 + np.abs(x) * 2.0 ** -24)
+    below = apply(np.array([-127.0, -200.0, -1e30], dtype=np.float32), True)
+    assert np.all(below == np.float32(2.0 ** -126))

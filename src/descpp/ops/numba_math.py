@@ -61,7 +61,8 @@ def exp2_neg(y):
 
 @njit(inline="always", fastmath=True)
 def exp_neg(x):
-    """exp(x) for float32 x <= 0, as :func:`exp2_neg` of x log2(e)."""
+    """exp(x) for float32 x <= 0, as :func:`exp2_neg` of x log2(e). Rounding x log2(e) adds up to
+    |x| 2^-24 relative error (5e-6 at x = -87), as much as rounding x itself would cost."""
     return exp2_neg(x * LOG2E)
 
 
