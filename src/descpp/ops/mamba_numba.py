@@ -6,9 +6,10 @@ depthwise convolution, SiLU and gating as separate torch ops; those transposed c
 element-wise passes cost more than the scan itself. Here one kernel reads the in-projection's
 output ``xz`` (Bt, L, 2E) in place for the causal depthwise conv + SiLU, and a second one computes
 delta = softplus(dt_proj(dt)), scans, adds the ``D`` skip and multiplies by SiLU(z), writing ``y``
-ready for the out-projection. Channels are processed in blocks of ``BLOCK``: the inner loop runs
-over contiguous channels (it vectorises) and a block's (S, BLOCK) state stays in L1. The backward
-kernels recompute the states instead of saving them in the forward pass.
+ready for the out-projection. The scan processes channels in blocks of ``BLOCK``: the inner loop
+runs over contiguous channels (it vectorises) and a block's (S, BLOCK) state stays in L1; the
+convolution works on chunks of whole rows. The scan's backward recomputes the states instead of
+saving them in the forward pass.
 
 Indices into the arrays are unsigned so that numba's negative-index wraparound does not turn the
 vector loads into gathers. The kernels use numpy's error model: under numba's default one every
@@ -92,8 +93,8 @@ def _dt_projection(x_dbl, dt_weight, dt_bias, b, t, e0, width, out):
 
 @njit(inline="always")
 def _log2_decay_rates(At, e0, width):
-    """(S, BLOCK) copy of A's channels e0 .. e0 + width times log2(e): the decays are 2^(delta a2)."""
-    a2 = np.empty((At.shape[0], max(BLOCK, BACKWARD_BLOCK)), dtype=np.float32)
+    """(S, width) copy of A's channels e0 .. e0 + width times log2(e): the decays are 2^(delta a2)."""
+    a2 = np.empty((At.shape[0], width), dtype=np.float32)
     for s in range(At.shape[0]):
         for w in range(width):
             a2[s, w] = At[s, e0 + w] * LOG2E
