@@ -103,9 +103,9 @@ def test_vector_math_matches_torch():
 
 
 def test_exp2_and_exp_are_float32_accurate_for_non_positive_arguments():
-    """The scans' decays: 2^y within ~2 float32 roundings over the whole range they meet, rounding
-    boundaries (y = n +- 1/2) included, exp(x) within what the change of base adds, and both clamped
-    (not garbage) below 2^-126."""
+    """The scans' decays: 2^y within ~2 float32 roundings over the whole range they meet, the range
+    reduction's boundaries (the integers and their float32 neighbours) included, 2^0 = 1 exactly,
+    exp(x) within what the change of base adds, and both clamped (not garbage) below 2^-126."""
     from descpp.ops import numba_math
     from numba import njit
 
@@ -116,10 +116,13 @@ def test_exp2_and_exp_are_float32_accurate_for_non_positive_arguments():
             out[i] = numba_math.exp2_neg(x[i]) if base2 else numba_math.exp_neg(x[i])
         return out
 
-    y = np.concatenate([np.linspace(-126, 0, 200_001), np.arange(-125, 0) + 0.5, np.arange(-125, 0) - 0.5,
-                        [0.0, -1e-9, -0.5, -1.0]]).astype(np.float32)
+    whole = np.arange(-126, 1).astype(np.float32)
+    y = np.concatenate([np.linspace(-126, 0, 200_001), whole, np.nextafter(whole[:-1], np.float32(0)),
+                        np.nextafter(whole[1:], np.float32(-200)), np.arange(-125, 0) + 0.5,
+                        [-1e-9, -0.5]]).astype(np.float32)
     exact = np.exp2(y.astype(np.float64))
     assert np.abs(apply(y, True) / exact - 1).max() < 2.5e-7
+    assert apply(np.zeros(1, dtype=np.float32), True)[0] == 1.0
     x = (y * np.float32(np.log(2))).astype(np.float32)  # exp over [-87.3, 0]
     # x log2(e) rounds once (relative 2^-24), which costs up to |x| 2^-24 relative, as rounding x itself would
     err = np.abs(apply(x, False) / np.exp(x.astype(np.float64)) - 1)

@@ -22,20 +22,19 @@ namespace {
 
 constexpr float kLog2E = 1.4426950408889634f;
 
-// 2^y for y <= 0: 2^n * p(y - n), n = rint(y), p of degree 6 (descpp/ops/numba_math.py, the same
-// coefficients); 2^-126 below -126.
+// 2^y for y <= 0: 2^n * p(y - n), n = trunc(y), p of degree 5 on (-1, 0] (descpp/ops/numba_math.py,
+// the same coefficients); 2^-126 below -126.
 inline float Exp2NonPositive(float y) {
   y = y < -126.0f ? -126.0f : y;
-  const float n = std::rint(y);
-  const float f = y - n;
-  float p = 0.00015337577497120947f;
-  p = p * f + 0.0013399859890341759f;
-  p = p * f + 0.009618519805371761f;
-  p = p * f + 0.05550329014658928f;
-  p = p * f + 0.24022646248340607f;
-  p = p * f + 0.6931471824645996f;
+  const int32_t n = static_cast<int32_t>(y);
+  const float f = y - static_cast<float>(n);
+  float p = 0.0009449035860598087f;
+  p = p * f + 0.00920579768717289f;
+  p = p * f + 0.0552973598241806f;
+  p = p * f + 0.2401801496744156f;
+  p = p * f + 0.6931437253952026f;
   p = p * f + 1.0f;
-  const int32_t bits = (static_cast<int32_t>(n) + 127) << 23;
+  const int32_t bits = (n + 127) << 23;
   float scale;
   std::memcpy(&scale, &bits, sizeof(scale));
   return p * scale;

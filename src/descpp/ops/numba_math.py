@@ -22,10 +22,11 @@ if not {"NUMBA_THREADING_LAYER", "NUMBA_THREADING_LAYER_PRIORITY"} & set(os.envi
     numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
 
 LOG2E = np.float32(1.4426950408889634)
-# 2^f on [-1/2, 1/2], degree 6, least squares on Chebyshev nodes: relative error 2.6e-9 (1e-7, about
-# one float32 rounding, when evaluated in float32)
-_P0, _P1, _P2, _P3 = np.float32(1.0), np.float32(0.6931471824645996), np.float32(0.24022646248340607), np.float32(0.05550329014658928)
-_P4, _P5, _P6 = np.float32(0.009618519805371761), np.float32(0.0013399859890341759), np.float32(0.00015337577497120947)
+# 2^f on [-1, 0], degree 5 with p(0) = 1 exactly (relative minimax by Lawson's reweighted least
+# squares): relative error 8.4e-8, 2.3e-7 when evaluated in float32. Degree 6 (1e-7 in float32) was
+# 5-10 % slower in the scan forward (Skylake-SP, L = 1000, 1 and 2 threads).
+_P0, _P1, _P2 = np.float32(1.0), np.float32(0.6931437253952026), np.float32(0.2401801496744156)
+_P3, _P4, _P5 = np.float32(0.0552973598241806), np.float32(0.00920579768717289), np.float32(0.0009449035860598087)
 
 
 @intrinsic
@@ -41,22 +42,23 @@ def _int_as_float(typingctx, i):
 
 @njit(inline="always", fastmath=True)
 def exp2_neg(y):
-    """2^y for float32 y <= 0: 2^n * p(y - n) with n = rint(y); 2^-126 below -126.
+    """2^y for float32 y <= 0: 2^n * p(y - n) with n = trunc(y), so y - n is in (-1, 0]; 2^-126
+    below -126 (p(0) = 1 keeps that normal).
 
     Taking base 2 saves the range reduction's multiply-add of exp (Cody-Waite's ln 2 split); callers
     that scale by log2(e) outside their loops (the scans' A) pay nothing for the change of base.
+    Truncation is one conversion where rounding to nearest took a round and a conversion.
     """
     y = max(y, np.float32(-126.0))
-    n = np.rint(y)
-    f = y - n
-    p = _P6 * f + _P5
-    p = p * f + _P4
+    n = np.int32(y)
+    f = y - np.float32(n)
+    p = _P5 * f + _P4
     p = p * f + _P3
     p = p * f + _P2
     p = p * f + _P1
     p = p * f + _P0
     # 2^n via the exponent bits: n in [-126, 0] here.
-    return p * _int_as_float((np.int32(n) + np.int32(127)) << 23)
+    return p * _int_as_float((n + np.int32(127)) << 23)
 
 
 @njit(inline="always", fastmath=True)
