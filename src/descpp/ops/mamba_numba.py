@@ -239,6 +239,7 @@ def _scan_gated_backward_blocks(u, x_dbl, dt_weight, dt_bias, At, D, xz, gy, blk
     gdelta = np.empty(W, dtype=np.float32)
     go = np.empty(W, dtype=np.float32)
     gut = np.empty(W, dtype=np.float32)
+    sz = np.empty(W, dtype=np.float32)             # sigmoid(z) of step t
     # this block's parameter gradients, summed over batch and time, written once at the end
     l_gA = np.empty((ns, W), dtype=np.float32)
     l_gdw = np.empty((nr, W), dtype=np.float32)
@@ -272,12 +273,17 @@ def _scan_gated_backward_blocks(u, x_dbl, dt_weight, dt_bias, At, D, xz, gy, blk
                         out[t, w] += cs * hv
             gh[:] = 0.0
             for t in range(nl - 1, -1, -1):
+                # the gate's gradients in loops of few arrays each: the one loop that wrote five
+                # arrays did not vectorise (L = 1024, 1 thread: 48.4 -> 46.0 ms)
+                zt, gyt, gzt = xz[b, t, ne:], gy[b, t], gxz[b, t, ne:]
                 for w in range(width):
-                    z = xz[b, t, np.uint64(ne) + e0 + w]
-                    sz = sigmoid(z)
-                    g = gy[b, t, e0 + w]
-                    go[w] = g * z * sz
-                    gxz[b, t, np.uint64(ne) + e0 + w] = g * out[t, w] * sz * (np.float32(1.0) + z * (np.float32(1.0) - sz))
+                    sz[w] = sigmoid(zt[e0 + w])
+                for w in range(width):
+                    z = zt[e0 + w]
+                    gzt[e0 + w] = gyt[e0 + w] * out[t, w] * sz[w] * (np.float32(1.0) + z * (np.float32(1.0) - sz[w]))
+                for w in range(width):
+                    go[w] = gyt[e0 + w] * zt[e0 + w] * sz[w]
+                for w in range(width):
                     l_gD[w] += go[w] * u[b, t, e0 + w]
                     gut[w] = go[w] * D[e0 + w]
                     gdelta[w] = np.float32(0.0)
