@@ -1,0 +1,104 @@
+"""The Mamba branch's numba kernels of this checkout against those of a git revision, timed in one
+process in alternating order, for machines whose speed drifts by tens of percent between runs.
+
+    python benchmarks/kernels_ab.py --against 13efa14 [--lengths 1000,2000] [--threads 2] [--repeats 20] [--json OUT]
+
+Each repeat times the revision's kernel and this checkout's back to back (the order alternates), on
+the ORB preset's sizes (E = 512 channels, S = 16 states, dt rank 16, random inputs). Reported per
+kernel and length: each side's fastest time and the median of the per-repeat ratios new / old, the
+figure to compare: both sides of a ratio ran within milliseconds of each other.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numba
+import numpy as np
+
+from descpp.ops import mamba_numba
+
+ROOT = Path(__file__).resolve().parents[1]
+MODULES = ("numba_math", "mamba_numba")  # mamba_numba imports numba_math relatively
+
+
+def load_revision(rev: str, into: Path):
+    """Import ``rev``'s kernels as the package ``descpp_ab_old`` (its files copied into ``into``)."""
+    package = into / "descpp_ab_old"
+    package.mkdir()
+    (package / "__init__.py").write_text("")
+    for name in MODULES:
+        path = f"src/descpp/ops/{name}.py"
+        source = subprocess.run(["git", "-C", str(ROOT), "show", f"{rev}:{path}"], check=True,
+                                capture_output=True, text=True).stdout
+        (package / f"{name}.py").write_text(source)
+    sys.path.insert(0, str(into))
+    return importlib.import_module("descpp_ab_old.mamba_numba")
+
+
+def kernel_calls(length: int, threads: int) -> dict:
+    """name -> function(module) running that module's kernel on fixed inputs of ``length`` steps."""
+    rng = np.random.default_rng(0)
+
+    def f(*shape):
+        return rng.standard_normal(shape).astype(np.float32)
+
+    e, s, r = 512, 16, 16
+    u, x_dbl, xz, gy = f(1, length, e), f(1, length, r + 2 * s), f(1, length, 2 * e), f(1, length, e)
+    dt_w, dt_b, a_t, d = f(r, e) * 0.1, f(e) - 3, -np.abs(f(s, e)) - 0.5, f(e)
+    conv_w, conv_b, gu = f(3, e), f(e), f(1, length, e)
+    return {
+        "scan_gated": lambda m: m.scan_gated(u, x_dbl, dt_w, dt_b, a_t, d, xz),
+        "scan_gated_backward": lambda m: m.scan_gated_backward(u, x_dbl, dt_w, dt_b, a_t, d, xz, gy, threads),
+        "conv_silu": lambda m: m.conv_silu(xz, conv_w, conv_b, e),
+        "conv_silu_backward": lambda m: m.conv_silu_backward(xz, conv_w, conv_b, gu, threads),
+    }
+
+
+def paired(call, old, new, repeats: int) -> dict:
+    for module in (old, new):  # compile (or load from numba's cache) outside the timings
+        call(module)
+    times = {"old": [], "new": []}
+    for i in range(repeats):
+        for side in (("old", "new") if i % 2 else ("new", "old")):
+            t = time.perf_counter()
+            call(old if side == "old" else new)
+            times[side].append(time.perf_counter() - t)
+    ratios = [n / o for n, o in zip(times["new"], times["old"])]
+    return {"old_min_ms": 1e3 * min(times["old"]), "new_min_ms": 1e3 * min(times["new"]),
+            "ratio_median": statistics.median(ratios)}
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--against", required=True, help="git revision whose kernels are the baseline")
+    p.add_argument("--lengths", default="1000,2000")
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--repeats", type=int, default=20)
+    p.add_argument("--json", default=None)
+    args = p.parse_args()
+    numba.set_num_threads(args.threads)
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        old = load_revision(args.against, Path(tmp))
+        for length in (int(x) for x in args.lengths.split(",")):
+            for name, call in kernel_calls(length, args.threads).items():
+                row = {"kernel": name, "length": length, **paired(call, old, mamba_numba, args.repeats)}
+                rows.append(row)
+                print(f"{name:>20} L={length:<5} {args.against}: {row['old_min_ms']:7.2f} ms  this checkout: "
+                      f"{row['new_min_ms']:7.2f} ms  new/old (median of pairs) {row['ratio_median']:.3f}")
+    if args.json:
+        Path(args.json).write_text(json.dumps({"against": args.against, "threads": args.threads,
+                                               "repeats": args.repeats, "rows": rows}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
