@@ -1,6 +1,9 @@
 import json
 
+import torch
+
 from descpp.api import Enhancer
+from descpp.bench import time_in_turns
 from descpp.cli import main
 
 
@@ -26,6 +29,20 @@ def test_bench_json_schema(tmp_path, capsys):
     assert {p["dtype"] for p in res["pipeline"]} == {Enhancer("orb", weights=None).dtype}
     assert (tmp_path / "b.png").stat().st_size > 1000
     assert "| mamba-afts | fp32 |" in (tmp_path / "b.md").read_text()
+    aft = {(r["dtype"], r["n"]): r["ratio_to_aft"] for r in rows if r["block"] == "aft"}
+    assert set(aft.values()) == {1.0}  # a paired ratio of the reference with itself
+
+
+def test_blocks_are_timed_in_turns_with_a_rotating_order():
+    """Drift of the machine's speed must hit every block alike: each repeat runs every call once,
+    and the order rotates so that no call always runs first."""
+    log = []
+    calls = {name: (lambda name=name: log.append(name)) for name in "abc"}
+    times = time_in_turns(calls, torch.device("cpu"), repeats=3, warmup=2)
+    assert log[:6] == list("aabbcc")  # warm-up: each call twice, untimed
+    assert log[6:] == list("abc" "bca" "cab")
+    assert {k: len(v) for k, v in times.items()} == {"a": 3, "b": 3, "c": 3}
+    assert all(t >= 0 for v in times.values() for t in v)
 
 
 def test_train_throughput_reports_pairs_per_second():

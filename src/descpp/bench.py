@@ -1,9 +1,12 @@
 """``descpp bench``: the paper's module-level runtime table on this machine.
 
 For each context block, dtype and keypoint count: median / min / spread of repeated forward passes
-after warm-up, parameters, peak memory, and the ratio to the AFT-only block measured in the same
-run; the matmul floor (the model's matmul FLOPs over the matmul throughput measured in the same
-run); and the whole front-end cost per frame (extract + enhance + match).
+after warm-up, parameters, peak memory, and the ratio to the AFT-only block; the matmul floor (the
+model's matmul FLOPs over the median throughput of a layer-shaped GEMM); and the whole front-end
+cost per frame (extract + enhance + match). For one dtype and N the blocks and the GEMM are timed
+in turns (repeat r runs each once, the order rotating), so that a machine whose speed drifts from
+second to second (shared VMs: +-30 % here) slows all of them alike; a block's ratio to the AFT
+block is the median of its per-repeat ratios.
 """
 from __future__ import annotations
 
@@ -49,6 +52,24 @@ def time_call(fn, device, repeats: int, warmup: int) -> list[float]:
     return times
 
 
+def time_in_turns(calls: dict, device, repeats: int, warmup: int) -> dict[str, list[float]]:
+    """name -> the ms of each of ``repeats`` calls, every call timed once per repeat in an order that
+    rotates from repeat to repeat (after ``warmup`` untimed calls of each)."""
+    for fn in calls.values():
+        for _ in range(warmup):
+            fn()
+    _sync(device)
+    names = list(calls)
+    times: dict[str, list[float]] = {name: [] for name in names}
+    for r in range(repeats):
+        for name in names[r % len(names):] + names[:r % len(names)]:
+            t0 = time.perf_counter()
+            calls[name]()
+            _sync(device)
+            times[name].append((time.perf_counter() - t0) * 1e3)
+    return times
+
+
 def matmul_flops(model, n: int) -> float:
     """FLOPs of the model's matrix products for one image of ``n`` keypoints."""
     flops = 0.0
@@ -61,13 +82,17 @@ def matmul_flops(model, n: int) -> float:
     return flops
 
 
-def matmul_throughput(device, dtype: str, repeats: int = 10) -> float:
-    """Measured FLOP/s of a layer-shaped GEMM (2048 x 256 @ 256 x 1024) in ``dtype``."""
+GEMM_SHAPE = (2048, 256, 1024)  # a layer-shaped product (2048 x 256 @ 256 x 1024) for the floor
+GEMM_KEY = "gemm"
+
+
+def gemm_call(device, dtype: str):
+    """A call of the reference GEMM in ``dtype`` and its FLOPs."""
     t = torch.bfloat16 if dtype == "bf16" else torch.float32
-    a = torch.randn(2048, 256, device=device, dtype=t)
-    b = torch.randn(256, 1024, device=device, dtype=t)
-    times = time_call(lambda: a @ b, device, repeats, 3)
-    return 2.0 * 2048 * 256 * 1024 / (statistics.median(times) / 1e3)
+    m, k, n = GEMM_SHAPE
+    a = torch.randn(m, k, device=device, dtype=t)
+    b = torch.randn(k, n, device=device, dtype=t)
+    return (lambda: a @ b), 2.0 * m * k * n
 
 
 def _peak_memory_mb(fn, device) -> float:
@@ -94,39 +119,43 @@ def run_benchmark(preset: str = "orb", blocks=BLOCKS, sizes=(500, 1000, 2000, 40
 
     device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
     results = []
-    floors: dict = {}
-    throughput = {dt: matmul_throughput(device, dt) for dt in dtypes}
-    jobs = [(b, dt, n) for b in blocks for dt in dtypes for n in sizes]
+    gemm_tflops: dict = {}
     models = {b: load_model(preset, block=b).to(device).eval() for b in blocks}
     calls = {b: compile_model(m, device) if compile else m for b, m in models.items()}
-    for block, dtype, n in tqdm(jobs, desc="bench", disable=not progress):
-        model, call = models[block], calls[block]
-        cfg = model.config
+    cfg = models[blocks[0]].config  # one preset: every block takes the same inputs
+    jobs = [(dt, n) for dt in dtypes for n in sizes]
+    for dtype, n in tqdm(jobs, desc="bench", disable=not progress):
         g = torch.Generator().manual_seed(n)
         d = torch.randn(n, cfg.descriptor_dim, generator=g).sign().to(device)
         k = (torch.randn(n, len(cfg.geometry), generator=g) * 0.5).to(device)
 
-        def fwd():
-            with torch.inference_mode(), _autocast(device, dtype):
-                call(d, k)
+        def forward(call):
+            def fwd():
+                with torch.inference_mode(), _autocast(device, dtype):
+                    call(d, k)
+            return fwd
 
-        times = time_call(fwd, device, repeats, warmup)
-        flops = matmul_flops(model, n)
-        results.append({
-            "block": block, "preset": preset, "dtype": dtype, "n": n,
-            "median_ms": statistics.median(times), "min_ms": min(times),
-            "iqr_ms": float(np.subtract(*np.percentile(times, [75, 25]))),
-            "params": sum(p.numel() for p in model.parameters()),
-            "matmul_gflop": flops / 1e9, "peak_memory_mb": _peak_memory_mb(fwd, device),
-        })
-        if block == blocks[0]:
-            floors.setdefault(dtype, {})[str(n)] = flops / throughput[dtype] * 1e3
-    by_key = {(r["block"], r["dtype"], r["n"]): r for r in results}
-    for r in results:
-        ref = by_key.get(("aft", r["dtype"], r["n"]))
-        r["ratio_to_aft"] = r["median_ms"] / ref["median_ms"] if ref else None
+        fwds = {block: forward(calls[block]) for block in blocks}
+        gemm, gemm_flops = gemm_call(device, dtype)
+        times = time_in_turns({**fwds, GEMM_KEY: gemm}, device, repeats, warmup)
+        gemm_tflops.setdefault(dtype, []).append(gemm_flops / (statistics.median(times[GEMM_KEY]) / 1e3) / 1e12)
+        ref = times.get("aft")
+        for block in blocks:
+            t = times[block]
+            results.append({
+                "block": block, "preset": preset, "dtype": dtype, "n": n,
+                "median_ms": statistics.median(t), "min_ms": min(t),
+                "iqr_ms": float(np.subtract(*np.percentile(t, [75, 25]))),
+                "ratio_to_aft": statistics.median([a / b for a, b in zip(t, ref)]) if ref else None,
+                "params": sum(p.numel() for p in models[block].parameters()),
+                "matmul_gflop": matmul_flops(models[block], n) / 1e9,
+                "peak_memory_mb": _peak_memory_mb(fwds[block], device),
+            })
+    tflops = {dt: statistics.median(v) for dt, v in gemm_tflops.items()}  # one figure per dtype: a steadier floor
+    floors = {dt: {str(n): matmul_flops(models[blocks[0]], n) / (tflops[dt] * 1e12) * 1e3 for n in sizes}
+              for dt in dtypes}
     out = {"device": device_description(device), "preset": preset, "repeats": repeats, "compiled": compile,
-           "results": results, "matmul_tflops": {k: v / 1e12 for k, v in throughput.items()},
+           "results": results, "matmul_tflops": tflops,
            "matmul_floor_ms": floors, "matmul_floor_block": blocks[0]}
     if pipeline_sizes:
         out["pipeline"] = pipeline_cost(preset, pipeline_sizes, device, "auto", repeats=max(3, repeats // 2))
