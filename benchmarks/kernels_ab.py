@@ -1,16 +1,19 @@
 """The Mamba branch's numba kernels of this checkout against those of a git revision, timed in one
 process in alternating order, for machines whose speed drifts by tens of percent between runs.
 
-    python benchmarks/kernels_ab.py --against 13efa14 [--lengths 1000,2000] [--threads 2] [--repeats 20] [--json OUT]
+    python benchmarks/kernels_ab.py --against 13efa14 [--lengths 1000,2000] [--threads 2] [--repeats 20]
+                                    [--model 1000,2000] [--json OUT]
 
 Each repeat times the revision's kernel and this checkout's back to back (the order alternates), on
 the ORB preset's sizes (E = 512 channels, S = 16 states, dt rank 16, random inputs). Reported per
 kernel and length: each side's fastest time and the median of the per-repeat ratios new / old, the
-figure to compare: both sides of a ratio ran within milliseconds of each other.
+figure to compare: both sides of a ratio ran within milliseconds of each other. ``--model`` also
+times the ORB network's forward at those N with either side's kernels swapped in.
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import json
 import statistics
@@ -22,11 +25,14 @@ from pathlib import Path
 
 import numba
 import numpy as np
+import torch
 
+from descpp import load_model
 from descpp.ops import mamba_numba
 
 ROOT = Path(__file__).resolve().parents[1]
 MODULES = ("numba_math", "mamba_numba")  # mamba_numba imports numba_math relatively
+KERNELS = ("scan_gated", "scan_gated_backward", "conv_silu", "conv_silu_backward")
 
 
 def load_revision(rev: str, into: Path):
@@ -62,6 +68,33 @@ def kernel_calls(length: int, threads: int) -> dict:
     }
 
 
+@contextlib.contextmanager
+def kernels_of(module):
+    """Run descpp's fused operators on ``module``'s kernels (they look them up at each call)."""
+    current = {name: getattr(mamba_numba, name) for name in KERNELS}
+    try:
+        for name in KERNELS:
+            setattr(mamba_numba, name, getattr(module, name))
+        yield
+    finally:
+        for name, fn in current.items():
+            setattr(mamba_numba, name, fn)
+
+
+def model_call(n: int):
+    """function(module) running the ORB network's forward on ``n`` random keypoints with that
+    module's kernels."""
+    model = load_model("orb")
+    g = torch.Generator().manual_seed(n)
+    d = torch.randn(n, model.config.descriptor_dim, generator=g).sign()
+    k = torch.randn(n, len(model.config.geometry), generator=g) * 0.5
+
+    def call(module):
+        with kernels_of(module), torch.inference_mode():
+            model(d, k)
+    return call
+
+
 def paired(call, old, new, repeats: int) -> dict:
     for module in (old, new):  # compile (or load from numba's cache) outside the timings
         call(module)
@@ -82,9 +115,11 @@ def main() -> int:
     p.add_argument("--lengths", default="1000,2000")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--repeats", type=int, default=20)
+    p.add_argument("--model", default="", help="also time the ORB forward at these N, e.g. 1000,2000")
     p.add_argument("--json", default=None)
     args = p.parse_args()
     numba.set_num_threads(args.threads)
+    torch.set_num_threads(args.threads)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         old = load_revision(args.against, Path(tmp))
@@ -94,6 +129,11 @@ def main() -> int:
                 rows.append(row)
                 print(f"{name:>20} L={length:<5} {args.against}: {row['old_min_ms']:7.2f} ms  this checkout: "
                       f"{row['new_min_ms']:7.2f} ms  new/old (median of pairs) {row['ratio_median']:.3f}")
+        for n in (int(x) for x in args.model.split(",") if x):
+            row = {"kernel": "orb forward", "length": n, **paired(model_call(n), old, mamba_numba, args.repeats)}
+            rows.append(row)
+            print(f"{'orb forward':>20} N={n:<5} {args.against}: {row['old_min_ms']:7.2f} ms  this checkout: "
+                  f"{row['new_min_ms']:7.2f} ms  new/old (median of pairs) {row['ratio_median']:.3f}")
     if args.json:
         Path(args.json).write_text(json.dumps({"against": args.against, "threads": args.threads,
                                                "repeats": args.repeats, "rows": rows}, indent=1))
