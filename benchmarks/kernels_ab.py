@@ -20,7 +20,6 @@ import statistics
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numba
@@ -28,6 +27,7 @@ import numpy as np
 import torch
 
 from descpp import load_model
+from descpp.bench import time_in_turns
 from descpp.ops import mamba_numba
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -96,16 +96,11 @@ def model_call(n: int):
 
 
 def paired(call, old, new, repeats: int) -> dict:
-    for module in (old, new):  # compile (or load from numba's cache) outside the timings
-        call(module)
-    times = {"old": [], "new": []}
-    for i in range(repeats):
-        for side in (("old", "new") if i % 2 else ("new", "old")):
-            t = time.perf_counter()
-            call(old if side == "old" else new)
-            times[side].append(time.perf_counter() - t)
+    # one warm-up call each compiles (or loads from numba's cache) outside the timings; two calls
+    # in turns alternate which side runs first
+    times = time_in_turns({"old": lambda: call(old), "new": lambda: call(new)}, torch.device("cpu"), repeats, 1)
     ratios = [n / o for n, o in zip(times["new"], times["old"])]
-    return {"old_min_ms": 1e3 * min(times["old"]), "new_min_ms": 1e3 * min(times["new"]),
+    return {"old_min_ms": min(times["old"]), "new_min_ms": min(times["new"]),
             "ratio_median": statistics.median(ratios)}
 
 

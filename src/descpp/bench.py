@@ -39,19 +39,6 @@ def _sync(device):
         torch.cuda.synchronize(device)
 
 
-def time_call(fn, device, repeats: int, warmup: int) -> list[float]:
-    for _ in range(warmup):
-        fn()
-    _sync(device)
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        _sync(device)
-        times.append((time.perf_counter() - t0) * 1e3)
-    return times
-
-
 def time_in_turns(calls: dict, device, repeats: int, warmup: int) -> dict[str, list[float]]:
     """name -> the ms of each of ``repeats`` calls, every call timed once per repeat in an order that
     rotates from repeat to repeat (after ``warmup`` untimed calls of each)."""
@@ -68,6 +55,11 @@ def time_in_turns(calls: dict, device, repeats: int, warmup: int) -> dict[str, l
             _sync(device)
             times[name].append((time.perf_counter() - t0) * 1e3)
     return times
+
+
+def time_call(fn, device, repeats: int, warmup: int) -> list[float]:
+    """The ms of ``repeats`` calls of ``fn`` after ``warmup`` untimed ones."""
+    return time_in_turns({"call": fn}, device, repeats, warmup)["call"]
 
 
 def matmul_flops(model, n: int) -> float:
