@@ -129,3 +129,53 @@ def test_exp2_and_exp_are_float32_accurate_for_non_positive_arguments():
     assert np.all(err < 2.5e-7 + np.abs(x) * 2.0 ** -24)
     below = apply(np.array([-127.0, -200.0, -1e30], dtype=np.float32), True)
     assert np.all(below == np.float32(2.0 ** -126))
+
+
+def test_prefetch_takes_one_index_per_axis_and_changes_nothing():
+    from descpp.ops import numba_math
+    from numba import njit
+    from numba.core.errors import TypingError
+
+    @njit
+    def summed(a):
+        total = np.float32(0.0)
+        for i in range(a.shape[0]):
+            numba_math.prefetch(a, (min(i + 2, a.shape[0] - 1), 0))
+            for j in range(a.shape[1]):
+                total += a[i, j]
+        return total
+
+    a = np.arange(12, dtype=np.float32).reshape(4, 3)
+    assert summed(a) == a.sum()
+
+    @njit
+    def wrong(a):
+        numba_math.prefetch(a, (0,))
+
+    with pytest.raises(TypingError):
+        wrong(a)
+
+
+def _codegen_features(env: dict) -> str:
+    import subprocess
+    import sys
+
+    code = ("import descpp.ops.numba_math, numba.core.registry as r;"
+            "print(r.cpu_target.target_context.codegen().magic_tuple()[2])")
+    return subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                          check=True).stdout.strip()
+
+
+def test_numba_compiles_for_512_bit_vectors_on_avx512_unless_the_environment_says_otherwise():
+    import os
+
+    from numba.core.codegen import get_host_cpu_features
+
+    host = get_host_cpu_features()
+    env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CPU_NAME", "NUMBA_CPU_FEATURES")}
+    features = _codegen_features(env).split(",")
+    if "+avx512f" in host.split(","):
+        assert features[-1] == "-prefer-256-bit" and set(features[:-1]) == set(host.split(","))
+    else:
+        assert "-prefer-256-bit" not in features
+    assert _codegen_features({**env, "NUMBA_CPU_FEATURES": host}) == host

@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from .numba_math import LOG2E, exp2_neg, sigmoid, silu, softplus
+from .numba_math import LOG2E, exp2_neg, prefetch, sigmoid, silu, softplus
 
 BLOCK = 128
 BACKWARD_BLOCK = 64  # channels per backward work item (16 and 32 measured slower: shorter vector loops)
@@ -36,6 +36,16 @@ def _block(item, nblk, ne):
 
 
 CONV_ROWS = 64  # time steps per work item of the convolution kernels
+PREFETCH_STEPS = 2  # how many time steps ahead the scans prefetch their rows (1, 2 and 4 measured alike)
+LINE = 16  # float32 per 64-byte cache line
+
+
+@njit(inline="always")
+def _prefetch_rows(a, b, t, first, width):
+    """Prefetch ``a[b, t, first:first + width]``, one hint per cache line."""
+    for w in range(0, width, LINE):
+        prefetch(a, (b, t, first + w))
+    prefetch(a, (b, t, first + width - 1))
 
 
 @njit(inline="always")
@@ -124,6 +134,9 @@ def scan_gated(u, x_dbl, dt_weight, dt_bias, At, D, xz):
         du = np.empty(BLOCK, dtype=np.float32)
         acc = np.empty(BLOCK, dtype=np.float32)
         for t in range(nl):
+            ahead = min(t + PREFETCH_STEPS, nl - 1)
+            _prefetch_rows(u, b, ahead, e0, width)
+            _prefetch_rows(xz, b, ahead, np.uint64(ne) + e0, width)
             _dt_projection(x_dbl, dt_weight, dt_bias, b, t, e0, width, dt)
             for w in range(width):
                 d = softplus(dt[w])
@@ -255,6 +268,7 @@ def _scan_gated_backward_blocks(u, x_dbl, dt_weight, dt_bias, At, D, xz, gy, blk
         a2 = _log2_decay_rates(At, e0, width)
         for b in range(nb):
             for t in range(nl):  # recompute delta, decays, states and the scan output
+                _prefetch_rows(u, b, min(t + PREFETCH_STEPS, nl - 1), e0, width)
                 _dt_projection(x_dbl, dt_weight, dt_bias, b, t, e0, width, gdelta)
                 for w in range(width):
                     x = gdelta[w]
@@ -273,6 +287,12 @@ def _scan_gated_backward_blocks(u, x_dbl, dt_weight, dt_bias, At, D, xz, gy, blk
                         out[t, w] += cs * hv
             gh[:] = 0.0
             for t in range(nl - 1, -1, -1):
+                back = max(t - PREFETCH_STEPS, 0)
+                _prefetch_rows(u, b, back, e0, width)
+                _prefetch_rows(gy, b, back, e0, width)
+                _prefetch_rows(gu, b, back, e0, width)
+                _prefetch_rows(xz, b, back, np.uint64(ne) + e0, width)
+                _prefetch_rows(gxz, b, back, np.uint64(ne) + e0, width)
                 # the gate's gradients in loops of few arrays each: the one loop that wrote five
                 # arrays did not vectorise (L = 1024, 1 thread: 48.4 -> 46.0 ms)
                 zt, gyt, gzt = xz[b, t, ne:], gy[b, t], gxz[b, t, ne:]

@@ -1,12 +1,20 @@
-"""Vectorisable float32 math for the numba kernels (numba's ``np.exp`` calls a scalar libm routine
-without Intel's SVML, so loops that use it do not vectorise), and numba's threading layer.
+"""Low-level helpers for the numba kernels: vectorisable float32 math (numba's ``np.exp`` calls a
+scalar libm routine without Intel's SVML, so loops that use it do not vectorise), a prefetch hint,
+and how numba compiles them (threading layer, vector width).
 
-Every descpp numba kernel imports this module, so the threading layer is chosen here, before any
-parallel kernel runs: OpenMP first. Numba's default prefers TBB where it is installed (Debian's
-OpenCV pulls it in), and TBB workers beside torch's OpenMP threads measured no faster on 2 threads
-than on 1 (the scan at N = 2000: 13.3 ms with 2 TBB threads, 14.5 ms on 1 thread, 7.3 ms with 2
-OpenMP threads; torch's matmuls slowed down too). ``NUMBA_THREADING_LAYER`` or
-``NUMBA_THREADING_LAYER_PRIORITY`` in the environment still decide.
+Every descpp numba kernel imports this module, so both choices are made here, before any kernel
+compiles. They are numba's process-wide settings, and an environment that names them still decides:
+
+- Threading layer: OpenMP first (``NUMBA_THREADING_LAYER`` or ``NUMBA_THREADING_LAYER_PRIORITY``
+  override). Numba's default prefers TBB where it is installed (Debian's OpenCV pulls it in), and TBB
+  workers beside torch's OpenMP threads measured no faster on 2 threads than on 1 (the scan at
+  N = 2000: 13.3 ms with 2 TBB threads, 14.5 ms on 1 thread, 7.3 ms with 2 OpenMP threads; torch's
+  matmuls slowed down too).
+- Vector width: on CPUs with AVX-512, 512-bit vectors (``NUMBA_CPU_NAME`` or ``NUMBA_CPU_FEATURES``
+  override). LLVM's tuning for Intel's AVX-512 server cores prefers 256-bit vectors; numba follows
+  it unless the feature string says ``-prefer-256-bit``. The scan's state loop is bound by the
+  exponential's arithmetic, and 512-bit vectors ran it 20-25 % faster (Skylake-SP, 1 and 2 threads).
+  It has no effect where numba compiled something before descpp was imported.
 """
 from __future__ import annotations
 
@@ -16,10 +24,16 @@ import numba
 import numpy as np
 from llvmlite import ir
 from numba import njit, types
+from numba.core import cgutils
+from numba.core.codegen import get_host_cpu_features
 from numba.extending import intrinsic
 
 if not {"NUMBA_THREADING_LAYER", "NUMBA_THREADING_LAYER_PRIORITY"} & set(os.environ):
     numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
+if not {"NUMBA_CPU_NAME", "NUMBA_CPU_FEATURES"} & set(os.environ):
+    _features = get_host_cpu_features()
+    if "+avx512f" in _features.split(","):
+        numba.config.CPU_FEATURES = _features + ",-prefer-256-bit"
 
 LOG2E = np.float32(1.4426950408889634)
 # 2^f on [-1, 0], degree 5 with p(0) = 1 exactly (relative minimax by Lawson's reweighted least
@@ -36,6 +50,36 @@ def _int_as_float(typingctx, i):
 
     def codegen(context, builder, signature, args):
         return builder.bitcast(args[0], ir.FloatType())
+
+    return sig, codegen
+
+
+@intrinsic
+def prefetch(typingctx, ary, index):
+    """Hint that ``ary[index]`` will be read soon (``index`` a tuple with one integer per axis; it
+    must lie inside the array). An LLVM ``llvm.prefetch`` into all cache levels, which does not
+    fault and costs one instruction.
+
+    The kernels step through time in rows 2-4 KB apart (one 4 KB page per row of ``xz``), a stride
+    the CPU's own prefetchers do not follow, and each time step's work is too long for out-of-order
+    execution to issue the next step's loads early: the scan forward waited on memory for ~20 % of
+    its time (Skylake-SP, L = 1000, E = 512, 1 thread).
+    """
+    if not isinstance(ary, types.Array) or not isinstance(index, types.BaseTuple) or len(index) != ary.ndim:
+        return None
+    sig = types.void(ary, index)
+
+    def codegen(context, builder, signature, args):
+        aryty, indty = signature.args
+        array = context.make_array(aryty)(context, builder, args[0])
+        inds = [context.cast(builder, builder.extract_value(args[1], i), indty[i], types.intp)
+                for i in range(aryty.ndim)]
+        ptr = cgutils.get_item_pointer(context, builder, aryty, array, inds)
+        i32, i8p = ir.IntType(32), ir.IntType(8).as_pointer()
+        fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.VoidType(), [i8p, i32, i32, i32]),
+                                            "llvm.prefetch.p0")
+        builder.call(fn, [builder.bitcast(ptr, i8p), i32(0), i32(3), i32(1)])  # read, keep in all levels, data
+        return context.get_dummy_value()
 
     return sig, codegen
 
