@@ -2,13 +2,15 @@
 process in alternating order, for machines whose speed drifts by tens of percent between runs.
 
     python benchmarks/kernels_ab.py --against 13efa14 [--lengths 1000,2000] [--threads 2] [--repeats 20]
-                                    [--model 1000,2000] [--json OUT]
+                                    [--model 1000,2000] [--train 1024] [--json OUT]
 
 Each repeat times the revision's kernel and this checkout's back to back (the order alternates), on
 the ORB preset's sizes (E = 512 channels, S = 16 states, dt rank 16, random inputs). Reported per
 kernel and length: each side's fastest time and the median of the per-repeat ratios new / old, the
 figure to compare: both sides of a ratio ran within milliseconds of each other. ``--model`` also
-times the ORB network's forward at those N with either side's kernels swapped in.
+times the ORB network's forward at those N with either side's kernels swapped in, ``--train`` its
+training step on one synthetic pair of N keypoints per view (forward, loss and backward of both views,
+as ``descpp bench --train`` times them, without the optimiser step).
 """
 from __future__ import annotations
 
@@ -29,6 +31,9 @@ import torch
 from descpp import load_model
 from descpp.bench import time_in_turns
 from descpp.ops import mamba_numba
+from descpp.train.config import TrainConfig
+from descpp.train.objective import pair_objective
+from descpp.train.throughput import synthetic_views
 
 ROOT = Path(__file__).resolve().parents[1]
 MODULES = ("numba_math", "mamba_numba")  # mamba_numba imports numba_math relatively
@@ -95,6 +100,20 @@ def model_call(n: int):
     return call
 
 
+def train_call(n: int):
+    """function(module) running one training step of the ORB network on a synthetic pair of ``n``
+    keypoints per view with that module's kernels."""
+    model = load_model("orb", dropout=0.0).train()
+    cfg = TrainConfig(preset="orb", bf16=False, loss_bins=40)
+    views = synthetic_views(model.config, n, np.random.default_rng(n))
+
+    def call(module):
+        with kernels_of(module):
+            model.zero_grad(set_to_none=True)
+            pair_objective(model, views, cfg, torch.device("cpu"))[0].backward()
+    return call
+
+
 def paired(call, old, new, repeats: int) -> dict:
     # one warm-up call each compiles (or loads from numba's cache) outside the timings; two calls
     # in turns alternate which side runs first
@@ -104,6 +123,20 @@ def paired(call, old, new, repeats: int) -> dict:
             "ratio_median": statistics.median(ratios)}
 
 
+def compare_kernels(old, lengths: str, threads: int, repeats: int, labels=("old", "new", "new/old")) -> list[dict]:
+    """Rows of :func:`paired` for every kernel at each of ``lengths`` (comma-separated), ``old``'s
+    kernels against this checkout's, each printed as it is measured with ``labels`` (the old side,
+    the new side, their ratio)."""
+    rows = []
+    for length in (int(x) for x in lengths.split(",")):
+        for name, call in kernel_calls(length, threads).items():
+            row = {"kernel": name, "length": length, **paired(call, old, mamba_numba, repeats)}
+            rows.append(row)
+            print(f"{name:>20} L={length:<5} {labels[0]}: {row['old_min_ms']:7.2f} ms  {labels[1]}: "
+                  f"{row['new_min_ms']:7.2f} ms  {labels[2]} (median of pairs) {row['ratio_median']:.3f}")
+    return rows
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--against", required=True, help="git revision whose kernels are the baseline")
@@ -111,23 +144,21 @@ def main() -> int:
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--repeats", type=int, default=20)
     p.add_argument("--model", default="", help="also time the ORB forward at these N, e.g. 1000,2000")
+    p.add_argument("--train", default="", help="also time the ORB training step at these N per view, e.g. 1024")
     p.add_argument("--json", default=None)
     args = p.parse_args()
     numba.set_num_threads(args.threads)
     torch.set_num_threads(args.threads)
-    rows = []
     with tempfile.TemporaryDirectory() as tmp:
         old = load_revision(args.against, Path(tmp))
-        for length in (int(x) for x in args.lengths.split(",")):
-            for name, call in kernel_calls(length, args.threads).items():
-                row = {"kernel": name, "length": length, **paired(call, old, mamba_numba, args.repeats)}
-                rows.append(row)
-                print(f"{name:>20} L={length:<5} {args.against}: {row['old_min_ms']:7.2f} ms  this checkout: "
-                      f"{row['new_min_ms']:7.2f} ms  new/old (median of pairs) {row['ratio_median']:.3f}")
-        for n in (int(x) for x in args.model.split(",") if x):
-            row = {"kernel": "orb forward", "length": n, **paired(model_call(n), old, mamba_numba, args.repeats)}
+        rows = compare_kernels(old, args.lengths, args.threads, args.repeats,
+                               (args.against, "this checkout", "new/old"))
+        networks = [("orb forward", n, model_call) for n in (int(x) for x in args.model.split(",") if x)]
+        networks += [("orb train step", n, train_call) for n in (int(x) for x in args.train.split(",") if x)]
+        for label, n, make in networks:
+            row = {"kernel": label, "length": n, **paired(make(n), old, mamba_numba, args.repeats)}
             rows.append(row)
-            print(f"{'orb forward':>20} N={n:<5} {args.against}: {row['old_min_ms']:7.2f} ms  this checkout: "
+            print(f"{label:>20} N={n:<5} {args.against}: {row['old_min_ms']:7.2f} ms  this checkout: "
                   f"{row['new_min_ms']:7.2f} ms  new/old (median of pairs) {row['ratio_median']:.3f}")
     if args.json:
         Path(args.json).write_text(json.dumps({"against": args.against, "threads": args.threads,
