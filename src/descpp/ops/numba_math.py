@@ -13,7 +13,8 @@ compiles. They are numba's process-wide settings, and an environment that names 
 - Vector width: on CPUs with AVX-512, 512-bit vectors (``NUMBA_CPU_NAME`` or ``NUMBA_CPU_FEATURES``
   override). LLVM's tuning for Intel's AVX-512 server cores prefers 256-bit vectors; numba follows
   it unless the feature string says ``-prefer-256-bit``. The scan's state loop is bound by the
-  exponential's arithmetic, and 512-bit vectors ran it 20-25 % faster (Skylake-SP, 1 and 2 threads).
+  exponential's arithmetic, and 512-bit vectors ran the scan forward 15-27 % faster and the convolutions
+  10-30 % (Skylake-SP, 2 threads, ``benchmarks/vector_width_ab.py``).
   It has no effect where numba compiled something before descpp was imported.
 """
 from __future__ import annotations
