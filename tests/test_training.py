@@ -1,5 +1,6 @@
 import json
 import os
+import socket
 import subprocess
 import sys
 
@@ -135,11 +136,18 @@ def test_gradient_clipping_bounds_the_update(photo_dir, tmp_path):
     assert float(applied) == pytest.approx(1e-6, rel=1e-3)
 
 
+def _free_port() -> int:
+    """A TCP port free now, so that two test runs on one machine do not share the rendezvous port."""
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
 @pytest.mark.slow
 def test_two_process_data_parallel_keeps_replicas_identical(photo_dir, tmp_path):
     env = dict(os.environ, OMP_NUM_THREADS="1", NUMBA_NUM_THREADS="1")
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port",
-           "29517", "-m", "descpp.cli", "train", "--preset", "orb", "--data", f"homography:{photo_dir}",
+           str(_free_port()), "-m", "descpp.cli", "train", "--preset", "orb", "--data", f"homography:{photo_dir}",
            "--out", str(tmp_path), "--batch-size", "4", "--pairs-per-epoch", "8", "--epochs", "1",
            "--max-steps", "2", "--crop", "160", "--max-keypoints", "96", "--warmup-steps", "1",
            "--threads", "1"]
