@@ -130,11 +130,16 @@ def compare_kernels(old, lengths: str, threads: int, repeats: int, labels=("old"
     rows = []
     for length in (int(x) for x in lengths.split(",")):
         for name, call in kernel_calls(length, threads).items():
-            row = {"kernel": name, "length": length, **paired(call, old, mamba_numba, repeats)}
-            rows.append(row)
-            print(f"{name:>20} L={length:<5} {labels[0]}: {row['old_min_ms']:7.2f} ms  {labels[1]}: "
-                  f"{row['new_min_ms']:7.2f} ms  {labels[2]} (median of pairs) {row['ratio_median']:.3f}")
+            rows.append(report({"kernel": name, "length": length, **paired(call, old, mamba_numba, repeats)},
+                               "L", labels))
     return rows
+
+
+def report(row: dict, axis: str, labels) -> dict:
+    """Print one row of :func:`paired` (``axis``: L for a kernel's length, N for keypoints) and return it."""
+    print(f"{row['kernel']:>20} {axis}={row['length']:<5} {labels[0]}: {row['old_min_ms']:7.2f} ms  {labels[1]}: "
+          f"{row['new_min_ms']:7.2f} ms  {labels[2]} (median of pairs) {row['ratio_median']:.3f}")
+    return row
 
 
 def main() -> int:
@@ -151,15 +156,13 @@ def main() -> int:
     torch.set_num_threads(args.threads)
     with tempfile.TemporaryDirectory() as tmp:
         old = load_revision(args.against, Path(tmp))
-        rows = compare_kernels(old, args.lengths, args.threads, args.repeats,
-                               (args.against, "this checkout", "new/old"))
+        labels = (args.against, "this checkout", "new/old")
+        rows = compare_kernels(old, args.lengths, args.threads, args.repeats, labels)
         networks = [("orb forward", n, model_call) for n in (int(x) for x in args.model.split(",") if x)]
         networks += [("orb train step", n, train_call) for n in (int(x) for x in args.train.split(",") if x)]
         for label, n, make in networks:
-            row = {"kernel": label, "length": n, **paired(make(n), old, mamba_numba, args.repeats)}
-            rows.append(row)
-            print(f"{label:>20} N={n:<5} {args.against}: {row['old_min_ms']:7.2f} ms  this checkout: "
-                  f"{row['new_min_ms']:7.2f} ms  new/old (median of pairs) {row['ratio_median']:.3f}")
+            rows.append(report({"kernel": label, "length": n, **paired(make(n), old, mamba_numba, args.repeats)},
+                               "N", labels))
     if args.json:
         Path(args.json).write_text(json.dumps({"against": args.against, "threads": args.threads,
                                                "repeats": args.repeats, "rows": rows}, indent=1))

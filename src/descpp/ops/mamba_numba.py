@@ -42,7 +42,8 @@ LINE = 16  # float32 per 64-byte cache line
 
 @njit(inline="always")
 def _prefetch_rows(a, b, t, first, width):
-    """Prefetch ``a[b, t, first:first + width]``, one hint per cache line."""
+    """Prefetch ``a[b, t, first:first + width]``: a hint every cache line's worth of floats, and one
+    for the last float (a row need not start on a line, so the span may end in one more line)."""
     for w in range(0, width, LINE):
         prefetch(a, (b, t, first + w))
     prefetch(a, (b, t, first + width - 1))
