@@ -26,6 +26,17 @@ if(DESCPP_RUNTIME STREQUAL "libtorch")
   find_package(Torch REQUIRED)
   add_library(descpp_enhancer SHARED DescppEnhancer.cc runtime_libtorch.cc mamba_ops.cc)
   target_link_libraries(descpp_enhancer PUBLIC ${OpenCV_LIBS} PRIVATE ${TORCH_LIBRARIES})
+  # at::parallel_for is header code: compiled without OpenMP it runs the operators on one thread
+  # (torch's own OpenMP runtime is the one loaded; both are libgomp.so.1).
+  # The flag, not OpenMP::OpenMP_CXX: the target's full path to the compiler's libgomp would clash
+  # with the torch wheel's copy in CMake's runtime search path.
+  find_package(OpenMP COMPONENTS CXX)
+  if(OpenMP_CXX_FOUND)
+    target_compile_options(descpp_enhancer PRIVATE ${OpenMP_CXX_FLAGS})
+    target_link_options(descpp_enhancer PRIVATE ${OpenMP_CXX_FLAGS})
+  else()
+    message(WARNING "OpenMP not found: the kit's Mamba operators will run on one thread")
+  endif()
   # The scan's inner loop over the 16 states vectorises with the polynomial exp (-ffast-math: 3x); at the
   # baseline x86-64 ISA (SSE2, 4 lanes) it runs ~4x slower than with AVX-512 (16 lanes = S).
   # ORB-SLAM2/3 build with -march=native as well; turn DESCPP_NATIVE off for portable binaries.
@@ -33,6 +44,14 @@ if(DESCPP_RUNTIME STREQUAL "libtorch")
   set(scan_flags "-O3;-fopenmp-simd;-ffast-math")  # as numba's fastmath=True
   if(DESCPP_NATIVE)
     list(APPEND scan_flags "-march=native")
+    # GCC and Clang tune Intel's AVX-512 server cores for 256-bit vectors; the scan and the
+    # convolution ran 1.4-1.5x faster with 512-bit ones (Skylake-SP, benchmarks/kit_kernels_ab.py). A CPU
+    # without AVX-512 has no 512-bit vectors to prefer: the flag changes nothing there.
+    include(CheckCXXCompilerFlag)
+    check_cxx_compiler_flag("-mprefer-vector-width=512" DESCPP_HAS_PREFER_512)
+    if(DESCPP_HAS_PREFER_512)
+      list(APPEND scan_flags "-mprefer-vector-width=512")
+    endif()
   endif()
   set_source_files_properties(mamba_ops.cc PROPERTIES COMPILE_OPTIONS "${scan_flags}")
 elseif(DESCPP_RUNTIME STREQUAL "onnxruntime")

@@ -26,8 +26,11 @@ constexpr float kLog2E = 1.4426950408889634f;
 // the same coefficients); 2^-126 below -126.
 inline float Exp2NonPositive(float y) {
   y = y < -126.0f ? -126.0f : y;
-  const int32_t n = static_cast<int32_t>(y);
-  const float f = y - static_cast<float>(n);
+  // trunc first: GCC 12 left the scan's state loop scalar (8x slower) converting the clamped y itself,
+  // in builds without -fopenmp.
+  const float whole = std::trunc(y);
+  const int32_t n = static_cast<int32_t>(whole);
+  const float f = y - whole;
   float p = 0.0009449035860598087f;
   p = p * f + 0.00920579768717289f;
   p = p * f + 0.0552973598241806f;
@@ -65,6 +68,14 @@ inline float Softplus(float x) {
 
 constexpr int64_t kBlock = 128;  // channels per work item: its (S, kBlock) state stays in L1
 constexpr int64_t kConvRows = 64;  // time steps per work item of the convolution
+constexpr int64_t kPrefetchSteps = 2;  // the scan's rows are a page apart: no hardware prefetcher follows them
+constexpr int64_t kLine = 16;  // float32 per 64-byte cache line
+
+// Prefetch row[0, width): a hint per cache line and one for the last float (row need not start on a line).
+inline void PrefetchRow(const float* row, int64_t width) {
+  for (int64_t w = 0; w < width; w += kLine) __builtin_prefetch(row + w);
+  __builtin_prefetch(row + width - 1);
+}
 
 at::Tensor Float32(const at::Tensor& t) { return t.to(at::kFloat).contiguous(); }
 
@@ -134,6 +145,9 @@ at::Tensor MambaScanGatedCpu(const at::Tensor& u_in, const at::Tensor& x_dbl_in,
         const int64_t row = b * nl + t;
         const float* xd = pxd + row * nx;
         const float* ut = pu + row * ne + e0;
+        const int64_t ahead = b * nl + std::min(t + kPrefetchSteps, nl - 1);
+        PrefetchRow(pu + ahead * ne + e0, width);
+        PrefetchRow(pxz + ahead * 2 * ne + ne + e0, width);
 #pragma omp simd
         for (int64_t w = 0; w < width; ++w) dt[w] = pbd[e0 + w];
         for (int64_t r = 0; r < nr; ++r) {
