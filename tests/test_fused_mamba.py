@@ -1,4 +1,6 @@
 """The Mamba branch's fused kernels and their backward equal the generic path."""
+import os
+
 import numpy as np
 import pytest
 import torch
@@ -179,3 +181,35 @@ def test_numba_compiles_for_512_bit_vectors_on_avx512_unless_the_environment_say
     else:
         assert "-prefer-256-bit" not in features
     assert _codegen_features({**env, "NUMBA_CPU_FEATURES": host}) == host
+
+
+@pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="needs 2 cores to tell 1 thread from all")
+def test_kernels_run_on_torchs_thread_count_and_the_first_one_leaves_it_alone():
+    # A fresh process: numba's OpenMP pool starts on the first parallel kernel and had reset the
+    # process's OpenMP thread count, torch's included, to every core.
+    import subprocess
+    import sys
+
+    code = ("import torch, numba, descpp; torch.set_num_threads(1); model = descpp.load_model('orb');"
+            "torch.inference_mode().__enter__(); model(torch.randn(50, 256).sign(), torch.rand(50, 4));"
+            "print(torch.get_num_threads(), numba.get_num_threads())")
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_NUM_THREADS"}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["1", "1"]
+
+
+def test_torch_threads_sets_numbas_count_from_torchs_and_restores_torchs():
+    import numba
+
+    from descpp.ops.threads import torch_threads
+
+    before = torch.get_num_threads()
+    try:
+        for n in (1, min(2, numba.config.NUMBA_NUM_THREADS), numba.config.NUMBA_NUM_THREADS + 1):
+            torch.set_num_threads(n)
+            with torch_threads() as workers:
+                assert workers == numba.get_num_threads() == min(n, numba.config.NUMBA_NUM_THREADS)
+                torch.set_num_threads(max(1, n - 1))  # as numba's pool start does
+            assert torch.get_num_threads() == n
+    finally:
+        torch.set_num_threads(before)

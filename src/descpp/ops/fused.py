@@ -22,8 +22,10 @@ def conv_silu(xz: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> tor
     Returns (Bt, L, E) float32.
     """
     from . import mamba_numba
+    from .threads import torch_threads
 
-    return torch.from_numpy(mamba_numba.conv_silu(_np(xz), _np(weight), _np(bias), weight.shape[1]))
+    with torch_threads():
+        return torch.from_numpy(mamba_numba.conv_silu(_np(xz), _np(weight), _np(bias), weight.shape[1]))
 
 
 @conv_silu.register_fake
@@ -41,8 +43,10 @@ def scan_gated(u: torch.Tensor, x_dbl: torch.Tensor, dt_weight: torch.Tensor, dt
     Returns y (Bt, L, E) float32.
     """
     from . import mamba_numba
+    from .threads import torch_threads
 
-    return torch.from_numpy(mamba_numba.scan_gated(*(_np(t) for t in (u, x_dbl, dt_weight, dt_bias, A_t, D, xz))))
+    with torch_threads():
+        return torch.from_numpy(mamba_numba.scan_gated(*(_np(t) for t in (u, x_dbl, dt_weight, dt_bias, A_t, D, xz))))
 
 
 @scan_gated.register_fake
@@ -54,11 +58,11 @@ def _(u, x_dbl, dt_weight, dt_bias, A_t, D, xz):
 def conv_silu_backward(xz: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor,
                        gu: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Gradients of ``descpp::mamba_conv_silu`` w.r.t. (xz, weight, bias)."""
-    import numba
-
     from . import mamba_numba
+    from .threads import torch_threads
 
-    gxz, gw, gb = mamba_numba.conv_silu_backward(_np(xz), _np(weight), _np(bias), _np(gu), numba.get_num_threads())
+    with torch_threads() as workers:
+        gxz, gw, gb = mamba_numba.conv_silu_backward(_np(xz), _np(weight), _np(bias), _np(gu), workers)
     return torch.from_numpy(gxz), torch.from_numpy(gw), torch.from_numpy(gb)
 
 
@@ -72,12 +76,12 @@ def _(xz, weight, bias, gu):
 def scan_gated_backward(u: torch.Tensor, x_dbl: torch.Tensor, dt_weight: torch.Tensor, dt_bias: torch.Tensor,
                         A_t: torch.Tensor, D: torch.Tensor, xz: torch.Tensor, gy: torch.Tensor) -> list[torch.Tensor]:
     """Gradients of ``descpp::mamba_scan_gated`` w.r.t. (u, x_dbl, dt_weight, dt_bias, A_t, D, xz)."""
-    import numba
-
     from . import mamba_numba
+    from .threads import torch_threads
 
     args = [_np(t) for t in (u, x_dbl, dt_weight, dt_bias, A_t, D, xz, gy)]
-    return [torch.from_numpy(g) for g in mamba_numba.scan_gated_backward(*args, numba.get_num_threads())]
+    with torch_threads() as workers:
+        return [torch.from_numpy(g) for g in mamba_numba.scan_gated_backward(*args, workers)]
 
 
 @scan_gated_backward.register_fake

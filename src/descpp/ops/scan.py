@@ -197,15 +197,19 @@ def _numba_args(u, delta, A, B, C, D) -> tuple:
 
 def _numba_forward(args) -> torch.Tensor:
     from . import scan_numba
+    from .threads import torch_threads
 
-    return torch.from_numpy(scan_numba.scan_forward(*args)).transpose(1, 2)
+    with torch_threads():
+        return torch.from_numpy(scan_numba.scan_forward(*args)).transpose(1, 2)
 
 
 def _numba_backward(args, gy: torch.Tensor) -> tuple[torch.Tensor, ...]:
     from . import scan_numba
+    from .threads import torch_threads
 
     gy_n = gy.detach().float().transpose(1, 2).contiguous().numpy()
-    gu, gdt, gA, gB, gC, gD = scan_numba.scan_backward(*args, gy_n, scan_numba.num_threads())
+    with torch_threads() as workers:
+        gu, gdt, gA, gB, gC, gD = scan_numba.scan_backward(*args, gy_n, workers)
     t = torch.from_numpy
     return t(gu).transpose(1, 2), t(gdt).transpose(1, 2), t(gA), t(gB), t(gC), t(gD)
 

@@ -9,7 +9,6 @@ The backward recomputes the states of one channel into a small (L, S) buffer ins
 """
 from __future__ import annotations
 
-import numba
 import numpy as np
 from numba import njit, prange
 
@@ -107,8 +106,3 @@ def scan_backward(u, dt, A, B, C, D, gy, nwork):
             _backward_channels(u, dt, A, B, C, D, gy, b, w * per, min(ne, (w + 1) * per), gu, gdt, gA, gD,
                                gB_part[w, b], gC_part[w, b])
     return gu, gdt, gA.sum(axis=0), gB_part.sum(axis=0), gC_part.sum(axis=0), gD.sum(axis=0)
-
-
-def num_threads() -> int:
-    """Workers for the backward's partial sums: numba's thread count."""
-    return numba.get_num_threads()

@@ -17,6 +17,7 @@ import torch
 from numba import njit, prange
 
 from . import numba_math  # noqa: F401  (chooses numba's threading layer before the first parallel loop)
+from .threads import torch_threads
 
 
 @njit(inline="always")
@@ -86,8 +87,9 @@ class _SoftHistograms(torch.autograd.Function):
         h_pos = dot.new_zeros(dot.shape[0], bins + 1)
         h_neg = dot.new_zeros(dot.shape[0], bins + 1)
         n_pos = dot.new_zeros(dot.shape[0])
-        _histograms(dot.numpy(), pos.numpy(), neg.numpy(), offset, scale, bins, h_pos.numpy(), h_neg.numpy(),
-                    n_pos.numpy())
+        with torch_threads():
+            _histograms(dot.numpy(), pos.numpy(), neg.numpy(), offset, scale, bins, h_pos.numpy(), h_neg.numpy(),
+                        n_pos.numpy())
         ctx.save_for_backward(dot, pos, neg)
         ctx.affine = offset, scale, bins
         ctx.mark_non_differentiable(n_pos)
@@ -100,8 +102,9 @@ class _SoftHistograms(torch.autograd.Function):
         zero = dot.new_zeros(dot.shape[0], bins + 1)
         g_pos, g_neg = (zero if g is None else g.to(dot.dtype).contiguous() for g in (g_pos, g_neg))
         grad = torch.empty_like(dot)
-        _histograms_backward(dot.numpy(), pos.numpy(), neg.numpy(), offset, scale, bins, g_pos.numpy(),
-                             g_neg.numpy(), grad.numpy())
+        with torch_threads():
+            _histograms_backward(dot.numpy(), pos.numpy(), neg.numpy(), offset, scale, bins, g_pos.numpy(),
+                                 g_neg.numpy(), grad.numpy())
         return grad, None, None, None, None, None
 
 

@@ -58,13 +58,7 @@ class Trainer:
         self.device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0"))) \
             if torch.cuda.is_available() else torch.device("cpu")
         if cfg.threads:
-            torch.set_num_threads(cfg.threads)
-            try:
-                import numba
-
-                numba.set_num_threads(min(cfg.threads, numba.config.NUMBA_NUM_THREADS))
-            except ImportError:
-                pass
+            torch.set_num_threads(cfg.threads)  # descpp's numba kernels follow it (ops/threads.py)
         torch.manual_seed(cfg.seed)
         overrides = {"block": cfg.block}
         if cfg.dropout is not None:
