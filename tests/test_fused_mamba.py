@@ -45,6 +45,23 @@ def test_fused_mamba_equals_the_generic_path(dim, n, batch):
     assert (fused - generic).abs().max() <= 1e-5 * generic.abs().max()
 
 
+def test_no_grad_forward_calls_the_kernels_directly_and_equals_the_operators(monkeypatch):
+    from descpp.ops import fused
+
+    m = _random_mamba(64)
+    x = torch.randn(2, 50, 64)
+    calls = []
+    for name in ("conv_silu_kernel", "scan_gated_kernel"):
+        kernel = getattr(fused, name)
+        monkeypatch.setattr(fused, name, lambda *a, k=kernel, n=name: calls.append(n) or k(*a))
+    with torch.inference_mode():
+        direct = m(x)
+    assert calls == ["conv_silu_kernel", "scan_gated_kernel"]
+    operators = m(x)  # with autograd: through the registered operators, which do not call the patched names
+    assert calls == ["conv_silu_kernel", "scan_gated_kernel"] and operators.requires_grad
+    assert torch.equal(direct, operators.detach())
+
+
 @pytest.mark.parametrize("dim,n,batch", [(40, 1, 1), (40, 37, 2), (200, 50, 1)])
 def test_fused_gradients_equal_the_reference_scans(dim, n, batch):
     m = _random_mamba(dim)

@@ -7,6 +7,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ..ops import fused
 from ..ops.scan import exporting, fused_kernels_available, selective_scan
 
 
@@ -63,8 +64,12 @@ class Mamba(nn.Module):
 
     def _forward_fused(self, x: torch.Tensor) -> torch.Tensor:
         """Same result and gradients as the generic path (to float32 rounding), without its layout copies."""
+        if torch.is_grad_enabled() or exporting():
+            conv_silu, scan_gated = torch.ops.descpp.mamba_conv_silu, torch.ops.descpp.mamba_scan_gated
+        else:  # the operators' own kernels, without their dispatch (~0.1 ms a call)
+            conv_silu, scan_gated = fused.conv_silu_kernel, fused.scan_gated_kernel
         xz = self.in_proj(x).float()
-        u = torch.ops.descpp.mamba_conv_silu(xz, self.conv1d.weight[:, 0].T, self.conv1d.bias)
-        y = torch.ops.descpp.mamba_scan_gated(u, self.x_proj(u).float(), self.dt_proj.weight.T, self.dt_proj.bias,
-                                              -torch.exp(self.A_log.float()).T, self.D, xz)
+        u = conv_silu(xz, self.conv1d.weight[:, 0].T, self.conv1d.bias)
+        y = scan_gated(u, self.x_proj(u).float(), self.dt_proj.weight.T, self.dt_proj.bias,
+                       -torch.exp(self.A_log.float()).T, self.D, xz)
         return self.out_proj(y.to(x.dtype))

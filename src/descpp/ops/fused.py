@@ -3,7 +3,9 @@
 ``descpp::mamba_conv_silu`` and ``descpp::mamba_scan_gated`` run the numba kernels of
 :mod:`descpp.ops.mamba_numba`. As operators, eager calls and ``torch.compile`` graphs run the same
 kernels: inductor sees each as one opaque call and fuses the work around them. Their backward
-operators (``*_backward``, numba too) recompute what they need instead of saving it.
+operators (``*_backward``, numba too) recompute what they need instead of saving it. Eager code
+without autograd may call ``conv_silu_kernel`` and ``scan_gated_kernel`` directly: the same
+functions without the operators' Python dispatch (~0.1 ms a call).
 """
 from __future__ import annotations
 
@@ -14,8 +16,7 @@ def _np(t: torch.Tensor):
     return t.detach().float().contiguous().numpy()
 
 
-@torch.library.custom_op("descpp::mamba_conv_silu", mutates_args=())
-def conv_silu(xz: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
+def conv_silu_kernel(xz: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
     """SiLU(causal depthwise conv) of the first E channels of ``xz``.
 
     Args: xz (Bt, L, >= E); weight (K, E), taps first, the last at the current step; bias (E,).
@@ -28,13 +29,15 @@ def conv_silu(xz: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> tor
         return torch.from_numpy(mamba_numba.conv_silu(_np(xz), _np(weight), _np(bias), weight.shape[1]))
 
 
+conv_silu = torch.library.custom_op("descpp::mamba_conv_silu", conv_silu_kernel, mutates_args=())
+
+
 @conv_silu.register_fake
 def _(xz, weight, bias):
     return xz.new_empty(xz.shape[0], xz.shape[1], weight.shape[1], dtype=torch.float32)
 
 
-@torch.library.custom_op("descpp::mamba_scan_gated", mutates_args=())
-def scan_gated(u: torch.Tensor, x_dbl: torch.Tensor, dt_weight: torch.Tensor, dt_bias: torch.Tensor,
+def scan_gated_kernel(u: torch.Tensor, x_dbl: torch.Tensor, dt_weight: torch.Tensor, dt_bias: torch.Tensor,
                A_t: torch.Tensor, D: torch.Tensor, xz: torch.Tensor) -> torch.Tensor:
     """``selective_scan(u, softplus(dt_proj(dt)), A, B, C, D) * SiLU(z)``.
 
@@ -47,6 +50,9 @@ def scan_gated(u: torch.Tensor, x_dbl: torch.Tensor, dt_weight: torch.Tensor, dt
 
     with torch_threads():
         return torch.from_numpy(mamba_numba.scan_gated(*(_np(t) for t in (u, x_dbl, dt_weight, dt_bias, A_t, D, xz))))
+
+
+scan_gated = torch.library.custom_op("descpp::mamba_scan_gated", scan_gated_kernel, mutates_args=())
 
 
 @scan_gated.register_fake
