@@ -38,7 +38,7 @@ def _(xz, weight, bias):
 
 
 def scan_gated_kernel(u: torch.Tensor, x_dbl: torch.Tensor, dt_weight: torch.Tensor, dt_bias: torch.Tensor,
-               A_t: torch.Tensor, D: torch.Tensor, xz: torch.Tensor) -> torch.Tensor:
+                      A_t: torch.Tensor, D: torch.Tensor, xz: torch.Tensor) -> torch.Tensor:
     """``selective_scan(u, softplus(dt_proj(dt)), A, B, C, D) * SiLU(z)``.
 
     Args: u (Bt, L, E); x_dbl (Bt, L, R + 2S) = [dt | B | C]; dt_weight (R, E) (dt_proj's weight
