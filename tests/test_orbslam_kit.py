@@ -91,16 +91,19 @@ def test_kit_operators_vectorise_every_simd_loop_and_run_in_parallel(kit_build, 
         pytest.skip(f"no vectorisation report for this compiler: {compiler.splitlines()[0]}")
     out = args.index("-o")
     args[out + 1] = str(tmp_path / "mamba_ops.o")
-    compiled = _run(*args, *report_flags, cwd=entry["directory"])
-    assert compiled.returncode == 0, compiled.stderr[-4000:]
-    report = compiled.stderr
-    # a loop GCC turned into a memset or memcpy ("split to 0 loops and 1 library calls") is not scalar either
-    vectorised = {int(m) for m in re.findall(r"mamba_ops\.cc:(\d+):\d+: (?:optimized|remark): (?:loop vectori[sz]ed|"
-                                            r"vectorized loop|Loop \d+ distributed: split to 0 loops)", report)}
     loops = _simd_loops((KIT / "mamba_ops.cc").read_text())
     assert len(loops) >= 8
-    scalar = [first for first, last in loops if not vectorised & set(range(first, last + 1))]
-    assert not scalar, f"mamba_ops.cc: the omp simd loops at lines {scalar} were not vectorised:\n{report[-3000:]}"
+    portable = [a for a in args if not a.startswith(("-march=", "-mprefer-vector-width="))]  # DESCPP_NATIVE=OFF
+    for build, cmd in (("this build", args), ("the baseline ISA", portable)):
+        compiled = _run(*cmd, *report_flags, cwd=entry["directory"])
+        assert compiled.returncode == 0, compiled.stderr[-4000:]
+        report = compiled.stderr
+        # a loop GCC turned into a memset or memcpy ("split to 0 loops and 1 library calls") is not scalar either
+        vectorised = {int(m) for m in re.findall(r"mamba_ops\.cc:(\d+):\d+: (?:optimized|remark): (?:loop "
+                                                r"vectori[sz]ed|vectorized loop|Loop \d+ distributed: split to 0 loops)",
+                                                report)}
+        scalar = [first for first, last in loops if not vectorised & set(range(first, last + 1))]
+        assert not scalar, f"mamba_ops.cc, {build}: the omp simd loops at lines {scalar} were not vectorised"
 
     symbols = _run("nm", "-C", str(kit_build / "libdescpp_enhancer.so")).stdout
     regions = [s for s in symbols.splitlines() if "Cpu" in s and ("_omp_fn" in s or "omp_outlined" in s)]

@@ -26,10 +26,15 @@ constexpr float kLog2E = 1.4426950408889634f;
 // the same coefficients); 2^-126 below -126.
 inline float Exp2NonPositive(float y) {
   y = y < -126.0f ? -126.0f : y;
-  // trunc first: GCC 12 left the scan's state loop scalar (8x slower) converting the clamped y itself,
-  // in builds without -fopenmp.
+  // GCC 12 vectorises each form on some targets only: the conversion alone left the scan's state
+  // loop scalar (8x slower) with -march=native and without -fopenmp; SSE2 has no vector trunc.
+#ifdef __SSE4_1__
   const float whole = std::trunc(y);
   const int32_t n = static_cast<int32_t>(whole);
+#else
+  const int32_t n = static_cast<int32_t>(y);
+  const float whole = static_cast<float>(n);
+#endif
   const float f = y - whole;
   float p = 0.0009449035860598087f;
   p = p * f + 0.00920579768717289f;
