@@ -54,8 +54,10 @@ def load_revision(rev: str, into: Path):
     return importlib.import_module("descpp_ab_old.mamba_numba")
 
 
-def kernel_calls(length: int, threads: int) -> dict:
-    """name -> function(module) running that module's kernel on fixed inputs of ``length`` steps."""
+def kernel_inputs(length: int) -> dict:
+    """Fixed random float32 inputs of the ORB preset's sizes (E = 512, S = 16, dt rank 16) for
+    ``length`` steps: the scan's (u, x_dbl, dt_w, dt_b, a_t, d, xz), the convolution's (xz, conv_w,
+    conv_b) and the output gradients gy and gu."""
     rng = np.random.default_rng(0)
 
     def f(*shape):
@@ -65,6 +67,15 @@ def kernel_calls(length: int, threads: int) -> dict:
     u, x_dbl, xz, gy = f(1, length, e), f(1, length, r + 2 * s), f(1, length, 2 * e), f(1, length, e)
     dt_w, dt_b, a_t, d = f(r, e) * 0.1, f(e) - 3, -np.abs(f(s, e)) - 0.5, f(e)
     conv_w, conv_b, gu = f(3, e), f(e), f(1, length, e)
+    return dict(u=u, x_dbl=x_dbl, xz=xz, gy=gy, dt_w=dt_w, dt_b=dt_b, a_t=a_t, d=d, conv_w=conv_w, conv_b=conv_b,
+                gu=gu)
+
+
+def kernel_calls(length: int, threads: int) -> dict:
+    """name -> function(module) running that module's kernel on :func:`kernel_inputs` of ``length`` steps."""
+    i = kernel_inputs(length)
+    u, x_dbl, xz, gy, dt_w, dt_b, a_t, d = (i[k] for k in ("u", "x_dbl", "xz", "gy", "dt_w", "dt_b", "a_t", "d"))
+    conv_w, conv_b, gu, e = i["conv_w"], i["conv_b"], i["gu"], i["d"].shape[0]
     return {
         "scan_gated": lambda m: m.scan_gated(u, x_dbl, dt_w, dt_b, a_t, d, xz),
         "scan_gated_backward": lambda m: m.scan_gated_backward(u, x_dbl, dt_w, dt_b, a_t, d, xz, gy, threads),

@@ -10,8 +10,8 @@ variants and numba's ``descpp::`` operators load side by side; machines whose sp
 processes still give comparable ratios. Without ``--variant``: ``kit`` (the kit's CMake flags on
 this machine) and ``kit256`` (the same without ``-mprefer-vector-width=512``). Reported per operator
 and length: each side's fastest time and the median of the per-repeat ratios variant / numba, on
-the ORB preset's sizes (E = 512, S = 16, dt rank 16, random inputs). Needs a C++ compiler with
-OpenMP (``apt-get install g++``).
+kernels_ab.py's inputs (the ORB preset's sizes). Needs a C++ compiler with OpenMP
+(``apt-get install g++``).
 """
 from __future__ import annotations
 
@@ -20,6 +20,7 @@ import json
 import re
 import statistics
 import subprocess
+import sys
 import tempfile
 from pathlib import Path
 
@@ -30,6 +31,9 @@ from torch.utils import cpp_extension
 import descpp.ops.fused  # noqa: F401  (registers numba's descpp:: operators)
 from descpp.autotune import cpu_model
 from descpp.bench import time_in_turns
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from kernels_ab import kernel_inputs  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SOURCE = "integrations/orbslam/mamba_ops.cc"
@@ -66,15 +70,11 @@ def build_variant(source: str, name: str, flags: str, into: Path) -> None:
 
 
 def operator_args(op: str, length: int) -> tuple:
-    """Random inputs of the ORB preset's sizes for ``op`` at ``length`` steps."""
-    g = torch.Generator().manual_seed(length)
-    e, s, r = 512, 16, 16
-    xz = torch.randn(1, length, 2 * e, generator=g)
+    """:func:`kernels_ab.kernel_inputs` of ``length`` steps as ``op``'s torch arguments."""
+    i = {k: torch.from_numpy(v) for k, v in kernel_inputs(length).items()}
     if op == "mamba_conv_silu":
-        return xz, torch.randn(3, e, generator=g), torch.randn(e, generator=g)
-    return (torch.randn(1, length, e, generator=g), torch.randn(1, length, r + 2 * s, generator=g),
-            torch.randn(r, e, generator=g) * 0.1, torch.randn(e, generator=g) - 3,
-            -torch.rand(s, e, generator=g) - 0.5, torch.randn(e, generator=g), xz)
+        return i["xz"], i["conv_w"], i["conv_b"]
+    return tuple(i[k] for k in ("u", "x_dbl", "dt_w", "dt_b", "a_t", "d", "xz"))
 
 
 def compare(variants: list[str], lengths: list[int], repeats: int) -> list[dict]:
