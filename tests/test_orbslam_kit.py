@@ -31,7 +31,7 @@ needs_toolchain = pytest.mark.skipif(
     not (shutil.which("cmake") and shutil.which("ctest") and (shutil.which("c++") or shutil.which("g++"))
          and shutil.which("nm")
          and _opencv_cmake()),
-    reason="cmake, a C++ compiler and OpenCV's C++ package (libopencv-dev) are needed to build the kit")
+    reason="cmake, a C++ compiler, nm (binutils) and OpenCV's C++ package (libopencv-dev) are needed to build the kit")
 
 
 def _run(*cmd, **kw):
@@ -68,7 +68,7 @@ def _simd_loops(source: str) -> list[tuple[int, int]]:
         depth, j = 0, i + 1
         for j in range(i + 1, len(lines)):
             depth += lines[j].count("{") - lines[j].count("}")
-            if depth == 0 and (lines[j].rstrip().endswith(("}", ";"))):
+            if depth == 0 and lines[j].rstrip().endswith(("}", ";")):
                 break
         loops.append((i + 2, j + 1))
     return loops
