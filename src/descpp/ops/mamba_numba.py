@@ -121,40 +121,51 @@ def scan_gated(u, x_dbl, dt_weight, dt_bias, At, D, xz):
     xz (Bt, L, 2E) whose second half is z. All float32, C-contiguous. Returns y (Bt, L, E) float32.
     """
     nb, nl, ne = u.shape
-    ns = At.shape[0]
-    nr = dt_weight.shape[0]
-    b0 = np.uint64(nr)
-    c0 = np.uint64(nr + ns)
     y = np.empty((nb, nl, ne), dtype=np.float32)
     nblk = (ne + BLOCK - 1) // BLOCK
     for item in prange(nb * nblk):
         b, e0, width = _block(item, nblk, ne)
-        h = np.zeros((ns, BLOCK), dtype=np.float32)
-        a2 = _log2_decay_rates(At, e0, width)
-        dt = np.empty(BLOCK, dtype=np.float32)
-        du = np.empty(BLOCK, dtype=np.float32)
-        acc = np.empty(BLOCK, dtype=np.float32)
-        for t in range(nl):
-            ahead = min(t + PREFETCH_STEPS, nl - 1)
-            _prefetch_rows(u, b, ahead, e0, width)
-            _prefetch_rows(xz, b, ahead, np.uint64(ne) + e0, width)
-            _dt_projection(x_dbl, dt_weight, dt_bias, b, t, e0, width, dt)
-            for w in range(width):
-                d = softplus(dt[w])
-                uu = u[b, t, e0 + w]
-                dt[w] = d
-                du[w] = d * uu
-                acc[w] = D[e0 + w] * uu
-            for s in range(ns):
-                bs = x_dbl[b, t, b0 + np.uint64(s)]
-                cs = x_dbl[b, t, c0 + np.uint64(s)]
-                for w in range(width):
-                    hv = exp2_neg(dt[w] * a2[s, w]) * h[s, w] + du[w] * bs
-                    h[s, w] = hv
-                    acc[w] += cs * hv
-            for w in range(width):
-                y[b, t, e0 + w] = acc[w] * silu(xz[b, t, np.uint64(ne) + e0 + w])
+        # A full block's loops get a constant trip count: without the remainder loops and their
+        # checks, 0.80-0.89x the time (Skylake-SP, L = 1000 / 2000, 1 and 2 threads).
+        if width == BLOCK:
+            _scan_block(u, x_dbl, dt_weight, dt_bias, At, D, xz, y, b, e0, np.uint64(BLOCK))
+        else:
+            _scan_block(u, x_dbl, dt_weight, dt_bias, At, D, xz, y, b, e0, width)
     return y
+
+
+@njit(inline="always", fastmath=True)
+def _scan_block(u, x_dbl, dt_weight, dt_bias, At, D, xz, y, b, e0, width):
+    """:func:`scan_gated` of batch ``b``'s channels ``e0 .. e0 + width`` into ``y``."""
+    nl, ne = u.shape[1], u.shape[2]
+    ns = At.shape[0]
+    b0 = np.uint64(dt_weight.shape[0])
+    c0 = b0 + np.uint64(ns)
+    h = np.zeros((ns, BLOCK), dtype=np.float32)
+    a2 = _log2_decay_rates(At, e0, width)
+    dt = np.empty(BLOCK, dtype=np.float32)
+    du = np.empty(BLOCK, dtype=np.float32)
+    acc = np.empty(BLOCK, dtype=np.float32)
+    for t in range(nl):
+        ahead = min(t + PREFETCH_STEPS, nl - 1)
+        _prefetch_rows(u, b, ahead, e0, width)
+        _prefetch_rows(xz, b, ahead, np.uint64(ne) + e0, width)
+        _dt_projection(x_dbl, dt_weight, dt_bias, b, t, e0, width, dt)
+        for w in range(width):
+            d = softplus(dt[w])
+            uu = u[b, t, e0 + w]
+            dt[w] = d
+            du[w] = d * uu
+            acc[w] = D[e0 + w] * uu
+        for s in range(ns):
+            bs = x_dbl[b, t, b0 + np.uint64(s)]
+            cs = x_dbl[b, t, c0 + np.uint64(s)]
+            for w in range(width):
+                hv = exp2_neg(dt[w] * a2[s, w]) * h[s, w] + du[w] * bs
+                h[s, w] = hv
+                acc[w] += cs * hv
+        for w in range(width):
+            y[b, t, e0 + w] = acc[w] * silu(xz[b, t, np.uint64(ne) + e0 + w])
 
 
 @njit(parallel=True, fastmath=True, error_model="numpy", cache=True)
@@ -240,109 +251,127 @@ def _scan_gated_backward_blocks(u, x_dbl, dt_weight, dt_bias, At, D, xz, gy, blk
                                 gu, gxz, gdw, gdb, gAt, gD, g_x):
     """Backward of channel blocks ``blk0 <= blk < blk1`` (a serial function: compiled inside
     numba's parallel loop the same code does not vectorise)."""
-    nb, nl, ne = u.shape
+    nl, ne = u.shape[1], u.shape[2]
     ns = At.shape[0]
     nr = dt_weight.shape[0]
     W = BACKWARD_BLOCK
-    hs = np.zeros((nl + 1, ns, W), dtype=np.float32)  # hs[t + 1] = state after step t
-    dec = np.empty((nl, ns, W), dtype=np.float32)
-    delta = np.empty((nl, W), dtype=np.float32)
-    sig = np.empty((nl, W), dtype=np.float32)          # softplus' = sigmoid of the raw dt
-    out = np.empty((nl, W), dtype=np.float32)          # scan output before the gate
-    gh = np.empty((ns, W), dtype=np.float32)
-    gdelta = np.empty(W, dtype=np.float32)
-    go = np.empty(W, dtype=np.float32)
-    gut = np.empty(W, dtype=np.float32)
-    sz = np.empty(W, dtype=np.float32)             # sigmoid(z) of step t
-    # this block's parameter gradients, summed over batch and time, written once at the end
-    l_gA = np.empty((ns, W), dtype=np.float32)
-    l_gdw = np.empty((nr, W), dtype=np.float32)
-    l_gD = np.empty(W, dtype=np.float32)
-    l_gdb = np.empty(W, dtype=np.float32)
+    work = (
+        np.zeros((nl + 1, ns, W), dtype=np.float32),  # hs[t + 1] = state after step t
+        np.empty((nl, ns, W), dtype=np.float32),      # decays
+        np.empty((nl, W), dtype=np.float32),          # delta
+        np.empty((nl, W), dtype=np.float32),          # softplus' = sigmoid of the raw dt
+        np.empty((nl, W), dtype=np.float32),          # scan output before the gate
+        np.empty((ns, W), dtype=np.float32),          # state gradient
+        np.empty(W, dtype=np.float32),                # delta gradient
+        np.empty(W, dtype=np.float32),                # output gradient before the gate
+        np.empty(W, dtype=np.float32),                # u gradient of step t
+        np.empty(W, dtype=np.float32),                # sigmoid(z) of step t
+        # this block's parameter gradients, summed over batch and time, written once at the end
+        np.empty((ns, W), dtype=np.float32),
+        np.empty((nr, W), dtype=np.float32),
+        np.empty(W, dtype=np.float32),
+        np.empty(W, dtype=np.float32),
+    )
     for blk in range(blk0, blk1):
         e0 = np.uint64(blk) * np.uint64(W)
         width = min(np.uint64(W), np.uint64(ne) - e0)
-        l_gA[:] = 0.0
-        l_gdw[:] = 0.0
-        l_gD[:] = 0.0
-        l_gdb[:] = 0.0
-        a2 = _log2_decay_rates(At, e0, width)
-        for b in range(nb):
-            for t in range(nl):  # recompute delta, decays, states and the scan output
-                _prefetch_rows(u, b, min(t + PREFETCH_STEPS, nl - 1), e0, width)
-                _dt_projection(x_dbl, dt_weight, dt_bias, b, t, e0, width, gdelta)
-                for w in range(width):
-                    x = gdelta[w]
-                    delta[t, w] = softplus(x)
-                    sig[t, w] = sigmoid(x)
-                    out[t, w] = D[e0 + w] * u[b, t, e0 + w]
-                for s in range(ns):
-                    bs = x_dbl[b, t, np.uint64(nr + s)]
-                    cs = x_dbl[b, t, np.uint64(nr + ns + s)]
-                    for w in range(width):
-                        d = delta[t, w]
-                        a = exp2_neg(d * a2[s, w])
-                        dec[t, s, w] = a
-                        hv = a * hs[t, s, w] + d * u[b, t, e0 + w] * bs
-                        hs[t + 1, s, w] = hv
-                        out[t, w] += cs * hv
-            gh[:] = 0.0
-            for t in range(nl - 1, -1, -1):
-                back = max(t - PREFETCH_STEPS, 0)
-                _prefetch_rows(u, b, back, e0, width)
-                _prefetch_rows(gy, b, back, e0, width)
-                _prefetch_rows(gu, b, back, e0, width)
-                _prefetch_rows(xz, b, back, np.uint64(ne) + e0, width)
-                _prefetch_rows(gxz, b, back, np.uint64(ne) + e0, width)
-                # the gate's gradients in loops of few arrays each: the one loop that wrote five
-                # arrays did not vectorise (L = 1024, 1 thread: 48.4 -> 46.0 ms)
-                zt, gyt, gzt = xz[b, t, ne:], gy[b, t], gxz[b, t, ne:]
-                for w in range(width):
-                    sz[w] = sigmoid(zt[e0 + w])
-                for w in range(width):
-                    z = zt[e0 + w]
-                    gzt[e0 + w] = gyt[e0 + w] * out[t, w] * sz[w] * (np.float32(1.0) + z * (np.float32(1.0) - sz[w]))
-                for w in range(width):
-                    go[w] = gyt[e0 + w] * zt[e0 + w] * sz[w]
-                for w in range(width):
-                    l_gD[w] += go[w] * u[b, t, e0 + w]
-                    gut[w] = go[w] * D[e0 + w]
-                    gdelta[w] = np.float32(0.0)
-                for s in range(ns):
-                    bs = x_dbl[b, t, np.uint64(nr + s)]
-                    cs = x_dbl[b, t, np.uint64(nr + ns + s)]
-                    gb_acc = np.float32(0.0)
-                    gc_acc = np.float32(0.0)
-                    for w in range(width):
-                        d = delta[t, w]
-                        uu = u[b, t, e0 + w]
-                        a = dec[t, s, w]
-                        hprev = hs[t, s, w]
-                        ghs = gh[s, w] + go[w] * cs
-                        gc_acc += go[w] * hs[t + 1, s, w]
-                        gdelta[w] += ghs * (At[s, e0 + w] * a * hprev + uu * bs)
-                        l_gA[s, w] += ghs * d * a * hprev
-                        gut[w] += ghs * d * bs
-                        gb_acc += ghs * d * uu
-                        gh[s, w] = ghs * a
-                    g_x[b, t, nr + s] += gb_acc
-                    g_x[b, t, nr + ns + s] += gc_acc
-                for w in range(width):
-                    gu[b, t, e0 + w] = gut[w]
-                    graw = gdelta[w] * sig[t, w]
-                    gdelta[w] = graw
-                    l_gdb[w] += graw
-                for r in range(nr):
-                    dr = x_dbl[b, t, np.uint64(r)]
-                    acc = np.float32(0.0)
-                    for w in range(width):
-                        l_gdw[r, w] += gdelta[w] * dr
-                        acc += gdelta[w] * dt_weight[r, e0 + w]
-                    g_x[b, t, r] += acc
-        for w in range(width):
-            gD[e0 + w] = l_gD[w]
-            gdb[e0 + w] = l_gdb[w]
+        if width == W:  # constant trip counts, as in scan_gated
+            _backward_block(u, x_dbl, dt_weight, dt_bias, At, D, xz, gy, gu, gxz, gdw, gdb, gAt, gD, g_x,
+                            e0, np.uint64(W), work)
+        else:
+            _backward_block(u, x_dbl, dt_weight, dt_bias, At, D, xz, gy, gu, gxz, gdw, gdb, gAt, gD, g_x,
+                            e0, width, work)
+
+
+@njit(inline="always", fastmath=True)
+def _backward_block(u, x_dbl, dt_weight, dt_bias, At, D, xz, gy, gu, gxz, gdw, gdb, gAt, gD, g_x,
+                    e0, width, work):
+    """The backward of channels ``e0 .. e0 + width`` (every batch), with the buffers ``work``."""
+    hs, dec, delta, sig, out, gh, gdelta, go, gut, sz, l_gA, l_gdw, l_gD, l_gdb = work
+    nb, nl, ne = u.shape
+    ns = At.shape[0]
+    nr = dt_weight.shape[0]
+    l_gA[:] = 0.0
+    l_gdw[:] = 0.0
+    l_gD[:] = 0.0
+    l_gdb[:] = 0.0
+    a2 = _log2_decay_rates(At, e0, width)
+    for b in range(nb):
+        for t in range(nl):  # recompute delta, decays, states and the scan output
+            _prefetch_rows(u, b, min(t + PREFETCH_STEPS, nl - 1), e0, width)
+            _dt_projection(x_dbl, dt_weight, dt_bias, b, t, e0, width, gdelta)
+            for w in range(width):
+                x = gdelta[w]
+                delta[t, w] = softplus(x)
+                sig[t, w] = sigmoid(x)
+                out[t, w] = D[e0 + w] * u[b, t, e0 + w]
             for s in range(ns):
-                gAt[s, e0 + w] = l_gA[s, w]
+                bs = x_dbl[b, t, np.uint64(nr + s)]
+                cs = x_dbl[b, t, np.uint64(nr + ns + s)]
+                for w in range(width):
+                    d = delta[t, w]
+                    a = exp2_neg(d * a2[s, w])
+                    dec[t, s, w] = a
+                    hv = a * hs[t, s, w] + d * u[b, t, e0 + w] * bs
+                    hs[t + 1, s, w] = hv
+                    out[t, w] += cs * hv
+        gh[:] = 0.0
+        for t in range(nl - 1, -1, -1):
+            back = max(t - PREFETCH_STEPS, 0)
+            _prefetch_rows(u, b, back, e0, width)
+            _prefetch_rows(gy, b, back, e0, width)
+            _prefetch_rows(gu, b, back, e0, width)
+            _prefetch_rows(xz, b, back, np.uint64(ne) + e0, width)
+            _prefetch_rows(gxz, b, back, np.uint64(ne) + e0, width)
+            # the gate's gradients in loops of few arrays each: the one loop that wrote five
+            # arrays did not vectorise (L = 1024, 1 thread: 48.4 -> 46.0 ms)
+            zt, gyt, gzt = xz[b, t, ne:], gy[b, t], gxz[b, t, ne:]
+            for w in range(width):
+                sz[w] = sigmoid(zt[e0 + w])
+            for w in range(width):
+                z = zt[e0 + w]
+                gzt[e0 + w] = gyt[e0 + w] * out[t, w] * sz[w] * (np.float32(1.0) + z * (np.float32(1.0) - sz[w]))
+            for w in range(width):
+                go[w] = gyt[e0 + w] * zt[e0 + w] * sz[w]
+            for w in range(width):
+                l_gD[w] += go[w] * u[b, t, e0 + w]
+                gut[w] = go[w] * D[e0 + w]
+                gdelta[w] = np.float32(0.0)
+            for s in range(ns):
+                bs = x_dbl[b, t, np.uint64(nr + s)]
+                cs = x_dbl[b, t, np.uint64(nr + ns + s)]
+                gb_acc = np.float32(0.0)
+                gc_acc = np.float32(0.0)
+                for w in range(width):
+                    d = delta[t, w]
+                    uu = u[b, t, e0 + w]
+                    a = dec[t, s, w]
+                    hprev = hs[t, s, w]
+                    ghs = gh[s, w] + go[w] * cs
+                    gc_acc += go[w] * hs[t + 1, s, w]
+                    gdelta[w] += ghs * (At[s, e0 + w] * a * hprev + uu * bs)
+                    l_gA[s, w] += ghs * d * a * hprev
+                    gut[w] += ghs * d * bs
+                    gb_acc += ghs * d * uu
+                    gh[s, w] = ghs * a
+                g_x[b, t, nr + s] += gb_acc
+                g_x[b, t, nr + ns + s] += gc_acc
+            for w in range(width):
+                gu[b, t, e0 + w] = gut[w]
+                graw = gdelta[w] * sig[t, w]
+                gdelta[w] = graw
+                l_gdb[w] += graw
             for r in range(nr):
-                gdw[r, e0 + w] = l_gdw[r, w]
+                dr = x_dbl[b, t, np.uint64(r)]
+                acc = np.float32(0.0)
+                for w in range(width):
+                    l_gdw[r, w] += gdelta[w] * dr
+                    acc += gdelta[w] * dt_weight[r, e0 + w]
+                g_x[b, t, r] += acc
+    for w in range(width):
+        gD[e0 + w] = l_gD[w]
+        gdb[e0 + w] = l_gdb[w]
+        for s in range(ns):
+            gAt[s, e0 + w] = l_gA[s, w]
+        for r in range(nr):
+            gdw[r, e0 + w] = l_gdw[r, w]
