@@ -16,6 +16,7 @@
 #include <cmath>
 #include <cstdint>
 #include <cstring>
+#include <type_traits>
 #include <vector>
 
 namespace {
@@ -141,8 +142,10 @@ at::Tensor MambaScanGatedCpu(const at::Tensor& u_in, const at::Tensor& x_dbl_in,
   at::parallel_for(0, nb * nblk, 1, [&](int64_t begin, int64_t end) {
     std::vector<float> h(ns * kBlock), a2(ns * kBlock);
     float dt[kBlock], du[kBlock], acc[kBlock];
-    for (int64_t item = begin; item < end; ++item) {
-      const int64_t b = item / nblk, e0 = (item % nblk) * kBlock, width = std::min(kBlock, ne - e0);
+    // A full block's loops get a constant trip count (kWidth): without their remainder loops and
+    // checks, as in descpp's numba scan (0.88-0.92x there).
+    auto scan_block = [&](int64_t b, int64_t e0, auto kWidth, int64_t runtime_width) {
+      const int64_t width = decltype(kWidth)::value > 0 ? decltype(kWidth)::value : runtime_width;
       std::fill(h.begin(), h.end(), 0.0f);
       for (int64_t s = 0; s < ns; ++s)  // the decays are 2^(delta * A log2(e))
         for (int64_t w = 0; w < width; ++w) a2[s * kBlock + w] = pa[s * ne + e0 + w] * kLog2E;
@@ -184,6 +187,13 @@ at::Tensor MambaScanGatedCpu(const at::Tensor& u_in, const at::Tensor& x_dbl_in,
 #pragma omp simd
         for (int64_t w = 0; w < width; ++w) yt[w] = acc[w] * SiLU(z[w]);
       }
+    };
+    for (int64_t item = begin; item < end; ++item) {
+      const int64_t b = item / nblk, e0 = (item % nblk) * kBlock, width = std::min(kBlock, ne - e0);
+      if (width == kBlock)
+        scan_block(b, e0, std::integral_constant<int64_t, kBlock>(), width);
+      else
+        scan_block(b, e0, std::integral_constant<int64_t, 0>(), width);
     }
   });
   return y;
