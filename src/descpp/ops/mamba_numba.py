@@ -126,7 +126,7 @@ def scan_gated(u, x_dbl, dt_weight, dt_bias, At, D, xz):
     for item in prange(nb * nblk):
         b, e0, width = _block(item, nblk, ne)
         # A full block's loops get a constant trip count: without the remainder loops and their
-        # checks, 0.80-0.89x the time (Skylake-SP, L = 1000 / 2000, 1 and 2 threads).
+        # checks, 0.88-0.92x the time (kernels_ab.py, Skylake-SP, L = 1000 / 2000, 1 and 2 threads).
         if width == BLOCK:
             _scan_block(u, x_dbl, dt_weight, dt_bias, At, D, xz, y, b, e0, np.uint64(BLOCK))
         else:
