@@ -4,8 +4,8 @@
                                       [--repeats 20] [--json OUT]
 
 Every ``nn.Linear`` of the network is timed inside each forward (a wrapper around its ``forward``),
-and ``descpp bench``'s reference GEMM runs between forwards, so each repeat has its own floor
-(``matmul_flops`` at that repeat's GEMM rate). Reported per N: the medians of the forward, of its
+and ``descpp bench``'s reference GEMM is timed in turns with the forward (``time_in_turns``), so
+each repeat has its own floor (``matmul_flops`` at that repeat's GEMM rate). Reported per N: the medians of the forward, of its
 linear layers' sum and of the floor, and the medians of the per-repeat ratios forward / floor and
 linears / floor. What the linear layers alone take above the floor bounds how close to the floor
 the whole forward can come with these matrix products.
@@ -20,7 +20,7 @@ import time
 import torch
 
 from descpp import load_model
-from descpp.bench import device_description, gemm_call, matmul_flops
+from descpp.bench import device_description, gemm_call, matmul_flops, time_in_turns
 
 
 def time_linears(model) -> list[float]:
@@ -45,25 +45,21 @@ def measure(preset: str, block: str, n: int, repeats: int) -> dict:
     k = torch.randn(n, len(model.config.geometry), generator=g) * 0.5
     spent = time_linears(model)
     gemm, gemm_flops = gemm_call(torch.device("cpu"), "fp32")
-    flops = matmul_flops(model, n)
-    forward, linears, floor = [], [], []
+
+    def forward():
+        spent.append(0.0)
+        model(d, k)
+
     with torch.inference_mode():
-        for i in range(repeats + 3):  # 3 untimed warm-up repeats
-            spent.append(0.0)
-            start = time.perf_counter()
-            model(d, k)
-            t_forward = time.perf_counter() - start
-            start = time.perf_counter()
-            gemm()
-            t_gemm = time.perf_counter() - start
-            if i >= 3:
-                forward.append(t_forward)
-                linears.append(spent[-1])
-                floor.append(flops / (gemm_flops / t_gemm))
+        times = time_in_turns({"forward": forward, "gemm": gemm}, torch.device("cpu"), repeats, 3)
+    flops = matmul_flops(model, n)
+    forward_ms = times["forward"]
+    linears_ms = [t * 1e3 for t in spent[-repeats:]]  # the timed forwards' (the warm-up ones came first)
+    floor_ms = [flops / (gemm_flops / t) for t in times["gemm"]]  # FLOPs at this repeat's GEMM rate
     ratio = lambda a, b: statistics.median([x / y for x, y in zip(a, b)])  # noqa: E731
-    return {"n": n, "forward_ms": statistics.median(forward) * 1e3, "linears_ms": statistics.median(linears) * 1e3,
-            "floor_ms": statistics.median(floor) * 1e3, "forward_over_floor": ratio(forward, floor),
-            "linears_over_floor": ratio(linears, floor), "linears_share": ratio(linears, forward)}
+    return {"n": n, "forward_ms": statistics.median(forward_ms), "linears_ms": statistics.median(linears_ms),
+            "floor_ms": statistics.median(floor_ms), "forward_over_floor": ratio(forward_ms, floor_ms),
+            "linears_over_floor": ratio(linears_ms, floor_ms), "linears_share": ratio(linears_ms, forward_ms)}
 
 
 def main() -> None:
