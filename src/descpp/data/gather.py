@@ -37,14 +37,19 @@ DEFAULT_PACKAGES = ("redeclipse-data", "torcs-data", "megaglest-data", "trigger-
 @dataclass
 class GatherReport:
     kept: list[Path] = field(default_factory=list)
+    sources: dict[str, str] = field(default_factory=dict)  # kept file name -> the file it came from
     skipped: dict[str, int] = field(default_factory=dict)
 
     def skip(self, why: str):
         self.skipped[why] = self.skipped.get(why, 0) + 1
 
 
-def package_files(package: str) -> list[Path]:
-    """The image files an installed Debian package owns (``dpkg -L``)."""
+def package_files(package: str, staging: str | Path | None = None) -> list[Path]:
+    """The image files an installed Debian package owns (``dpkg -L``).
+
+    With ``staging``, the images inside the package's Qt resource bundles (``.rcc``) are written
+    to ``staging/<package>/<bundle>/...`` and listed too (GCompris keeps its photographs there).
+    """
     if package in RESERVED_PACKAGES:
         raise ValueError(f"{package} is reserved for independent evaluation and cannot be used for training")
     try:
@@ -53,7 +58,27 @@ def package_files(package: str) -> list[Path]:
         raise RuntimeError("dpkg not found: gathering from packages needs a Debian system") from e
     except subprocess.CalledProcessError as e:
         raise ValueError(f"Debian package {package} is not installed (apt-get install {package})") from e
-    return sorted(p for p in map(Path, out.split("\n")) if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file())
+    owned = [p for p in map(Path, out.split("\n")) if p.is_file()]
+    files = [p for p in owned if p.suffix.lower() in IMAGE_SUFFIXES]
+    if staging is not None:
+        for bundle in (p for p in owned if p.suffix == ".rcc"):
+            files += _unpack_rcc_images(bundle, Path(staging) / package / bundle.stem)
+    return sorted(files)
+
+
+def _unpack_rcc_images(bundle: Path, folder: Path) -> list[Path]:
+    from .qt_resources import rcc_files
+
+    written = []
+    for name, data in rcc_files(bundle).items():
+        if Path(name).suffix.lower() not in IMAGE_SUFFIXES:
+            continue
+        target = folder / name.strip("/")
+        if not target.is_file():
+            target.parent.mkdir(parents=True, exist_ok=True)
+            target.write_bytes(data)
+        written.append(target)
+    return written
 
 
 def dhash(gray: np.ndarray) -> int:
@@ -140,6 +165,7 @@ def gather(files, out: str | Path, min_side: int = 256, max_side: int = 1024, ma
         target = out / (hashlib.sha1(png.tobytes()).hexdigest()[:16] + ".png")
         target.write_bytes(png.tobytes())
         report.kept.append(target)
+        report.sources[target.name] = str(path)
     return report
 
 
@@ -155,3 +181,17 @@ def split_holdout(folder: str | Path, val_dir: str | Path, n_val: int, seed: int
     for i in sorted(pick):
         moved.append(files[i].replace(val_dir / files[i].name))
     return moved
+
+
+SOURCES_FILE = "sources.json"
+
+
+def write_sources(folder: str | Path, sources: dict[str, str]):
+    """Merge ``{file name: origin}`` into ``folder/sources.json``, dropping names no longer in ``folder``."""
+    import json
+
+    path = Path(folder) / SOURCES_FILE
+    known = json.loads(path.read_text()) if path.is_file() else {}
+    known.update(sources)
+    present = {p.name for p in Path(folder).iterdir()}
+    path.write_text(json.dumps({k: v for k, v in sorted(known.items()) if k in present}, indent=0))

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ..features import get_extractor
-from .augment import photometric, random_homography, warp_image, warp_points
+from .augment import in_front, photometric, random_homography, random_orbit_homography, warp_image, warp_points
 from .images import list_images, read_image
 
 
@@ -28,6 +28,16 @@ class PairOptions:
     photometric_strength: float = 1.0
     motion_blur: bool = False
     identity_fraction: float = 0.0  # pairs with no geometric change (HPatches' illumination half)
+    warp: str = "corners"           # "corners": random_homography (roll ±30, zoom 0.7-1.4, corner shifts);
+                                    # "orbit": random_orbit_homography with the three ranges below
+    max_rotation_deg: float = 180.0
+    max_zoom: float = 2.0
+    max_tilt_deg: float = 70.0
+    clean_reference: bool = False   # view A without photometric change (only view B changes)
+
+    def __post_init__(self):
+        if self.warp not in ("corners", "orbit"):
+            raise ValueError(f"warp must be 'corners' or 'orbit', got {self.warp!r}")
 
 
 @dataclass
@@ -48,7 +58,7 @@ class Pair:
 
 def _warp_valid(H, xy, size):
     w = warp_points(H, xy)
-    ok = np.isfinite(w).all(1) & (w[:, 0] >= 0) & (w[:, 1] >= 0) & \
+    ok = in_front(H, xy) & np.isfinite(w).all(1) & (w[:, 0] >= 0) & (w[:, 1] >= 0) & \
         (w[:, 0] <= size[0] - 1) & (w[:, 1] <= size[1] - 1)
     return np.nan_to_num(w, nan=-1e6, posinf=-1e6, neginf=-1e6).astype(np.float32), ok
 
@@ -75,12 +85,36 @@ def _cap(feats: dict, k: int) -> dict:
                   else v) for key, v in feats.items()}
 
 
+def parse_folders(spec: str | Path) -> list[tuple[Path, float]]:
+    """``"DIR"`` or ``"DIR@W,DIR@W,..."`` -> ``[(folder, share of pairs)]``, shares summing to 1.
+
+    A folder without ``@W`` gets weight 1; e.g. ``art,photos@0.5`` draws a third of the pairs'
+    images from ``photos``.
+    """
+    parts = []
+    for item in str(spec).split(","):
+        where, at, weight = item.strip().rpartition("@") if "@" in item else ("", "", "")
+        folder, w = (where, weight) if at else (item.strip(), "1")
+        try:
+            w = float(w)
+        except ValueError:
+            raise ValueError(f"bad folder weight in {item!r}: expected DIR@NUMBER") from None
+        if not w > 0:
+            raise ValueError(f"folder weight must be > 0, got {item!r}")
+        parts.append((Path(folder), w))
+    total = sum(w for _, w in parts)
+    return [(f, w / total) for f, w in parts]
+
+
 class HomographyPairs:
-    """Indexable dataset of :class:`Pair` from an image folder."""
+    """Indexable dataset of :class:`Pair` from image folders (see :func:`parse_folders`)."""
 
     def __init__(self, folder: str | Path, options: PairOptions = PairOptions(), seed: int = 42,
                  cache_dir: str | Path | None = None):
-        self.paths = list_images(folder)
+        folders = parse_folders(folder)
+        self.groups = [list_images(f) for f, _ in folders]
+        self.shares = np.array([w for _, w in folders])
+        self.paths = [p for g in self.groups for p in g]
         self.options = options
         self.seed = seed
         self.cache_dir = Path(cache_dir) if cache_dir else None
@@ -91,6 +125,12 @@ class HomographyPairs:
         if k not in self._images:
             self._images[k] = read_image(self.paths[k])
         return self._images[k]
+
+    def _draw_image(self, rng: np.random.Generator) -> int:
+        if len(self.groups) == 1:
+            return int(rng.integers(len(self.paths)))
+        g = int(rng.choice(len(self.groups), p=self.shares))
+        return sum(len(x) for x in self.groups[:g]) + int(rng.integers(len(self.groups[g])))
 
     def _cache_path(self, key: tuple) -> Path | None:
         if self.cache_dir is None:
@@ -106,14 +146,17 @@ class HomographyPairs:
             return _load_pair(cache)
         rng = np.random.default_rng(list(key))
         o = self.options
-        img = _random_crop(self._image(int(rng.integers(len(self.paths)))), o.crop, rng)
+        img = _random_crop(self._image(self._draw_image(rng)), o.crop, rng)
         if rng.random() < o.identity_fraction:
             H = np.eye(3)
             view_b = img
         else:
-            H = random_homography(rng, o.crop, o.crop, strength=o.homography_strength * rng.uniform(0.2, 1.0))
+            strength = o.homography_strength * rng.uniform(0.2, 1.0)
+            H = random_homography(rng, o.crop, o.crop, strength=strength) if o.warp == "corners" else \
+                random_orbit_homography(rng, o.crop, o.crop, o.max_rotation_deg, o.max_zoom, o.max_tilt_deg, strength)
             view_b = warp_image(img, H)
-        view_a = photometric(img, rng, o.photometric_strength * rng.uniform(0.0, 1.0), o.motion_blur)
+        view_a = img if o.clean_reference else \
+            photometric(img, rng, o.photometric_strength * rng.uniform(0.0, 1.0), o.motion_blur)
         view_b = photometric(view_b, rng, o.photometric_strength * rng.uniform(0.0, 1.0), o.motion_blur)
         if self._extractor is None:
             self._extractor = get_extractor(o.extractor)

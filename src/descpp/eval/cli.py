@@ -24,6 +24,23 @@ def register(sub):
                    help="precomputed SuperPoint/ALIKE features: hloc .h5 or a folder of .npz (see docs)")
     h.set_defaults(func=run_hpatches)
 
+    v = esub.add_parser("invariance", help="MMA under one change at a time: zoom, rotation, tilt, photometric")
+    v.add_argument("--images", required=True,
+                   help="folder of photos, or 'skimage' for scikit-image's bundled photos")
+    v.add_argument("--method", action="append", required=True,
+                   help="<extractor>+descpp[:WEIGHTS] (its raw extractor is added) or a raw extractor; repeatable")
+    v.add_argument("--change", action="append", default=None,
+                   help="FAMILY:VALUE, e.g. rotation:90, zoom:2, tilt:60, photometric:1 (repeatable; "
+                        "default: zoom 1.4/1.6/2, rotation 30/60/90/180, tilt 20/40/60, photometric 0.5/1)")
+    v.add_argument("--n-features", type=int, default=None, help="keypoints per image (ORB default 3000)")
+    v.add_argument("--max-side", type=int, default=640)
+    v.add_argument("--seed", type=int, default=0)
+    v.add_argument("--cache", default=None, help="raw feature cache folder")
+    v.add_argument("--json", default=None, help="write results JSON here ('-' for stdout)")
+    v.add_argument("--plot", default=None, help="write one panel per family (PNG)")
+    v.add_argument("--markdown", default=None, help="write the markdown table here")
+    v.set_defaults(func=run_invariance)
+
     d = sub.add_parser("data", help="datasets")
     dsub = d.add_subparsers(dest="data_command", required=True)
     s = dsub.add_parser("synth-hpatches", help="write a synthetic benchmark in HPatches' layout")
@@ -49,6 +66,11 @@ def register(sub):
     g.add_argument("--val-count", type=int, default=0)
     g.add_argument("--exclude", action="append", default=[],
                    help="folder of evaluation photos to de-duplicate against (scikit-image's always are)")
+    g.add_argument("--include", default=None,
+                   help="keep only candidate files whose path matches this regular expression")
+    g.add_argument("--staging", default=None,
+                   help="where images inside the packages' Qt resource bundles (.rcc) are unpacked "
+                        "(default: OUT/../staging)")
     g.add_argument("--max-images", type=int, default=None)
     g.add_argument("--min-side", type=int, default=256)
     g.add_argument("--max-side", type=int, default=1024)
@@ -99,6 +121,28 @@ def run_hpatches(args) -> int:
     return 0
 
 
+def run_invariance(args) -> int:
+    import tempfile
+
+    from .invariance import DEFAULT_CHANGES, evaluate_invariance, markdown_table, methods_from_specs, \
+        parse_change, plot_invariance
+
+    changes = tuple(parse_change(c) for c in args.change) if args.change else DEFAULT_CHANGES
+    methods = methods_from_specs(args.method, args.n_features)
+    with tempfile.TemporaryDirectory() as tmp:
+        images = args.images
+        if images == "skimage":
+            from ..data.images import write_skimage_photos
+
+            images = write_skimage_photos(tmp)
+        results = evaluate_invariance(images, methods, changes, seed=args.seed, max_side=args.max_side,
+                                      cache_dir=args.cache)
+    from ..cli import emit_results
+
+    emit_results(results, markdown_table(results), args.json, args.markdown, plot_invariance, args.plot)
+    return 0
+
+
 def run_synth(args) -> int:
     from ..data.hpatches import synthesize
 
@@ -118,12 +162,21 @@ def run_synth_megadepth(args) -> int:
 
 
 def run_gather(args) -> int:
-    from ..data.gather import DEFAULT_PACKAGES, gather, package_files, split_holdout
+    from ..data.gather import DEFAULT_PACKAGES, gather, package_files, split_holdout, write_sources
 
-    files = [f for pkg in (args.package or DEFAULT_PACKAGES) for f in package_files(pkg)]
+    import re
+    from pathlib import Path
+
+    staging = Path(args.staging) if args.staging else Path(args.out).resolve().parent / "staging"
+    files = [f for pkg in (args.package or DEFAULT_PACKAGES) for f in package_files(pkg, staging)]
+    if args.include:
+        files = [f for f in files if re.search(args.include, str(f))]
     report = gather(files, args.out, args.min_side, args.max_side, args.max_images, args.exclude,
                     progress=not args.json)
+    write_sources(args.out, report.sources)
     held = split_holdout(args.out, args.val_out, args.val_count, args.seed) if args.val_out else []
+    if held:
+        write_sources(args.val_out, {p.name: report.sources.get(p.name, "") for p in held})
     summary = {"candidates": len(files), "kept": len(report.kept) - len(held), "validation": len(held),
                "skipped": report.skipped, "out": args.out, "val_out": args.val_out}
     print(json.dumps(summary) if args.json else

@@ -40,6 +40,13 @@ class TrainConfig:
     resample: bool = False          # new random views every epoch (re-extracts features)
     motion_blur: bool = False
     identity_fraction: float = 0.0  # homography data: pairs with photometric change only
+    warp: str = "corners"           # homography data: "corners" (roll ±30, zoom 0.7-1.4, corner shifts)
+                                    # or "orbit" (a camera orbiting the plane, the three ranges below)
+    max_rotation_deg: float = 180.0 # orbit: in-plane roll drawn uniformly in ±this
+    max_zoom: float = 2.0           # orbit: zoom drawn log-uniformly in [1/this, this]
+    max_tilt_deg: float = 70.0      # orbit: out-of-plane tilt drawn in [0, this]
+    clean_reference: bool = False   # homography data: photometric change on view B only
+    snapshot_every: int | None = None  # steps: also keep OUT/snapshots/step_XXXXXX.safetensors (weights)
     cache: str | None = None        # feature pool folder (default OUT/cache); runs may share one
     checkpoint_every: int = 25      # steps
     val_sequences: int = 8

@@ -36,7 +36,9 @@ def make_dataset(cfg: TrainConfig, cache_dir: Path):
         from ..data.homography_pairs import HomographyPairs, PairOptions
 
         opts = PairOptions(cfg.crop, cfg.max_keypoints, extractor, motion_blur=cfg.motion_blur,
-                           identity_fraction=cfg.identity_fraction)
+                           identity_fraction=cfg.identity_fraction, warp=cfg.warp,
+                           max_rotation_deg=cfg.max_rotation_deg, max_zoom=cfg.max_zoom,
+                           max_tilt_deg=cfg.max_tilt_deg, clean_reference=cfg.clean_reference)
         return HomographyPairs(where, opts, cfg.seed, cache_dir), cfg.pairs_per_epoch
     if kind == "megadepth":
         from ..data.megadepth import MegaDepthPairs
@@ -196,6 +198,10 @@ class Trainer:
                 self.keep_if_best(record)
             if self.step % self.cfg.checkpoint_every == 0 or self.step == last_step:
                 self.save_checkpoint()
+            if self.cfg.snapshot_every and self.step % self.cfg.snapshot_every == 0 and self.rank == 0:
+                (self.out / "snapshots").mkdir(exist_ok=True)
+                save_weights(self.model, self.out / "snapshots" / f"step_{self.step:06d}.safetensors",
+                             {"steps": str(self.step), "pairs_seen": str(record["pairs_seen"]), "data": self.cfg.data})
             if log is not None:
                 log.write(json.dumps(record) + "\n")
                 log.flush()

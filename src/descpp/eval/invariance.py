@@ -1,0 +1,194 @@
+"""One transformation at a time: does an enhancer keep the invariances of the descriptor it enhances?
+
+ORB and SIFT are invariant to in-plane rotation and (within their pyramids) to scale by
+construction; an enhancer that reads keypoint geometry can lose that. Each photo of a folder is
+paired with views made by a single change — zoom, in-plane rotation, out-of-plane tilt (a camera
+orbiting the plane) or a photometric change — and every method matches the photo against each view
+(mutual nearest neighbours). A row's figure is the MMA@t over the photos, the D2-Net measure of
+``eval.hpatches``; an enhanced method is compared with the raw extractor it enhances.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..data.augment import orbit_homography, photometric, warp_image
+from ..data.images import list_images, read_image
+from ..matching import match
+from ..methods import Method, parse_method
+from .hpatches import THRESHOLDS, FeatureCache, pair_accuracy
+
+FAMILIES = ("zoom", "rotation", "tilt", "photometric")
+
+
+@dataclass(frozen=True)
+class Change:
+    """A single transformation: ``zoom`` (factor), ``rotation`` / ``tilt`` (degrees), ``photometric``
+    (strength in (0, 1], :func:`~descpp.data.augment.photometric`)."""
+
+    family: str
+    value: float
+
+    def __post_init__(self):
+        if self.family not in FAMILIES:
+            raise ValueError(f"unknown change {self.family!r}; choose from {FAMILIES}")
+        if self.family == "tilt" and not 0 <= self.value < 90:
+            raise ValueError(f"tilt must be in [0, 90) degrees, got {self.value}")
+        if self.family in ("zoom", "photometric") and not self.value > 0:
+            raise ValueError(f"{self.family} must be > 0, got {self.value}")
+
+    @property
+    def label(self) -> str:
+        unit = {"zoom": "x", "rotation": " deg", "tilt": " deg", "photometric": ""}[self.family]
+        return f"{self.family} {self.value:g}{unit}"
+
+    def apply(self, image: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """``(view, H)`` with ``H`` mapping ``image``'s pixels to the view's. ``rng`` draws the tilt
+        axis and the photometric change."""
+        h, w = image.shape[:2]
+        if self.family == "photometric":
+            return photometric(image, rng, self.value), np.eye(3)
+        H = orbit_homography(w, h, rotation_deg=self.value if self.family == "rotation" else 0.0,
+                             zoom=self.value if self.family == "zoom" else 1.0,
+                             tilt_deg=self.value if self.family == "tilt" else 0.0,
+                             tilt_axis_deg=rng.uniform(0, 180))
+        return warp_image(image, H), H
+
+
+DEFAULT_CHANGES = tuple(Change(f, v) for f, vs in (
+    ("zoom", (1.4, 1.6, 2.0)), ("rotation", (30, 60, 90, 180)), ("tilt", (20, 40, 60)),
+    ("photometric", (0.5, 1.0))) for v in vs)
+
+
+def parse_change(spec: str) -> Change:
+    """``"rotation:90"`` -> ``Change("rotation", 90.0)``."""
+    family, _, value = spec.partition(":")
+    try:
+        return Change(family.strip(), float(value))
+    except ValueError as e:
+        if "could not convert" in str(e):
+            raise ValueError(f"change {spec!r}: expected FAMILY:VALUE, e.g. rotation:90 or zoom:2") from None
+        raise
+
+
+def evaluate_invariance(images, methods: list[Method], changes=DEFAULT_CHANGES, seed: int = 0,
+                        max_side: int = 640, cache_dir: str | Path | None = None,
+                        progress: bool = True) -> dict:
+    """MMA of every method on every change; enhanced methods get their raw extractor added.
+
+    ``images`` is a folder or a list of image files. Returns the JSON-ready results:
+    ``rows`` (one per change), ``methods[name]["mma"]`` (rows x thresholds) and, for an enhanced
+    method, ``methods[name]["delta3"]`` (its MMA@3 minus its raw extractor's, per row).
+    """
+    import cv2
+    from tqdm import tqdm
+
+    paths = list_images(images) if isinstance(images, (str, Path)) else [Path(p) for p in images]
+    if not paths:
+        raise ValueError("evaluate_invariance needs at least one image")
+    methods = list(methods)
+    for m in list(methods):
+        if m.enhanced and not any(not o.enhanced and o.extractor_name == m.extractor_name for o in methods):
+            methods.insert(0, Method(m.extractor_name, m.extractor_name, n_features=m.n_features))
+    cache = FeatureCache(Path(cache_dir) / f"inv-s{seed}-m{max_side}" if cache_dir else None)
+    built = {m.name: m.build() for m in methods}
+    per = {m.name: np.zeros((len(changes), len(THRESHOLDS))) for m in methods}
+    n_matches = {m.name: np.zeros(len(changes)) for m in methods}
+    for j, path in enumerate(tqdm(paths, desc="invariance", disable=not progress)):
+        img = read_image(path)
+        f = max_side / max(img.shape[:2])
+        if f < 1:
+            img = cv2.resize(img, None, fx=f, fy=f, interpolation=cv2.INTER_AREA)
+        rng = np.random.default_rng([seed, j])
+        views = [c.apply(img, rng) for c in changes]
+        tag = f"{j:04d}-{path.stem}"
+        for m in methods:
+            extractor, enhancer = built[m.name]
+            raw_key = m.raw_cache_key()
+
+            def features(name, image):
+                raw = cache.get(raw_key, tag, name, lambda: extractor(image))
+                return raw if enhancer is None else enhancer.enhance(raw)
+            ref = features("ref", img)
+            for r, (change, (view, H)) in enumerate(zip(changes, views)):
+                other = features(change.label.replace(" ", "_"), view)
+                _, idxs = match(ref["descriptors"], other["descriptors"])
+                per[m.name][r] += pair_accuracy(ref["keypoints"], other["keypoints"], idxs, H)
+                n_matches[m.name][r] += len(idxs)
+    i3 = THRESHOLDS.index(3)
+    results = {"images": [str(p) for p in paths], "seed": seed, "max_side": max_side,
+               "thresholds": list(THRESHOLDS),
+               "rows": [{"family": c.family, "value": c.value, "label": c.label} for c in changes],
+               "methods": {}}
+    for m in methods:
+        mma = per[m.name] / len(paths)
+        entry = {"mma": mma.tolist(), "n_matches": (n_matches[m.name] / len(paths)).tolist(),
+                 "enhanced": m.enhanced}
+        if m.enhanced:
+            base = next(o for o in methods if not o.enhanced and o.extractor_name == m.extractor_name)
+            entry["baseline"] = base.name
+            entry["delta3"] = (mma[:, i3] - per[base.name][:, i3] / len(paths)).tolist()
+        results["methods"][m.name] = entry
+    return results
+
+
+def worst_delta(results: dict, method: str) -> float:
+    """The most negative MMA@3 change of ``method`` against its raw extractor over all rows."""
+    return float(min(results["methods"][method]["delta3"]))
+
+
+def markdown_table(results: dict, t: int = 3) -> str:
+    """One row per change: MMA@t of every method, enhanced ones with their change against raw."""
+    i = results["thresholds"].index(t)
+    names = list(results["methods"])
+    head = "| change | " + " | ".join(names) + " |"
+    lines = [head, "|" + "---|" * (len(names) + 1)]
+    for r, row in enumerate(results["rows"]):
+        cells = []
+        for name in names:
+            e = results["methods"][name]
+            v = e["mma"][r][i]
+            cells.append(f"{v:.3f}" if not e["enhanced"] else
+                         f"{v:.3f} ({e['delta3'][r]:+.3f})" if t == 3 else f"{v:.3f}")
+        lines.append(f"| {row['label']} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def plot_invariance(results: dict, out: str | Path, t: int = 3):
+    """One panel per family: MMA@t against the change's strength, raw dashed, enhanced solid."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    i = results["thresholds"].index(t)
+    families = [f for f in FAMILIES if any(r["family"] == f for r in results["rows"])]
+    fig, axes = plt.subplots(1, len(families), figsize=(3.6 * len(families), 3.6), sharey=True, squeeze=False)
+    for ax, fam in zip(axes[0], families):
+        rows = [k for k, r in enumerate(results["rows"]) if r["family"] == fam]
+        xs = [results["rows"][k]["value"] for k in rows]
+        for name, e in results["methods"].items():
+            ax.plot(xs, [e["mma"][k][i] for k in rows], "-" if e["enhanced"] else "--", marker="o", ms=3,
+                    label=name)
+        ax.set_title(fam)
+        ax.set_xlabel({"zoom": "factor", "rotation": "degrees", "tilt": "degrees",
+                       "photometric": "strength"}[fam])
+        ax.set_ylim(0, 1)
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel(f"MMA@{t}")
+    axes[0][-1].legend(loc="lower left", fontsize=7)
+    fig.suptitle(f"{len(results['images'])} photos, one change at a time")
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+
+
+def methods_from_specs(specs, n_features: int | None = None) -> list[Method]:
+    """Parse ``--method`` values; ORB defaults to 3000 keypoints as in ``eval hpatches``."""
+    methods = [parse_method(s, n_features) for s in specs]
+    for m in methods:
+        if m.n_features is None and m.preset == "orb":
+            m.n_features = 3000
+    return methods
