@@ -46,3 +46,23 @@ def test_reserved_packages_are_refused():
         package_files("gnome-backgrounds")
     with pytest.raises((ValueError, RuntimeError), match="not installed|dpkg"):
         package_files("descpp-no-such-package")
+
+
+def test_sources_record_where_each_image_came_from(tmp_path):
+    from descpp.data.gather import pool_makeup, write_sources
+
+    src = tmp_path / "src"
+    src.mkdir()
+    for k in range(3):
+        cv2.imwrite(str(src / f"photo{k}.png"), _photo(k))
+    report = gather(sorted(src.iterdir()), tmp_path / "out", progress=False)
+    assert sorted(report.sources.values()) == sorted(str(p) for p in src.iterdir())
+    names = sorted(report.sources)
+    write_sources(tmp_path / "out", {n: {"package": "pkg-a" if i else "pkg-b", "path": report.sources[n]}
+                                     for i, n in enumerate(names)})
+    assert pool_makeup(tmp_path / "out") == {"pkg-a": 2, "pkg-b": 1}
+    (tmp_path / "out" / names[0]).unlink()  # a file moved away (held out) drops from the record
+    write_sources(tmp_path / "out", {})
+    assert pool_makeup(tmp_path / "out") == {"pkg-a": 2}
+    cv2.imwrite(str(tmp_path / "out" / "extra.png"), _photo(5))
+    assert pool_makeup(tmp_path / "out") == {"pkg-a": 2, "unknown": 1}

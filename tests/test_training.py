@@ -53,26 +53,71 @@ def test_training_reduces_the_loss_on_a_fixed_batch(photo_dir, tmp_path):
 def test_best_validation_weights_are_kept(photo_dir, tmp_path):
     from safetensors import safe_open
 
-    tr = Trainer(_cfg(photo_dir, tmp_path, val=str(photo_dir), val_sequences=2, epochs=2, lr=3e-3))
+    from descpp.train.validation import eligible
+
+    tr = Trainer(_cfg(photo_dir, tmp_path, val=str(photo_dir), val_sequences=2, val_invariance=False,
+                      epochs=2, lr=3e-3))
     tr.fit()
     log = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
-    # The learning curve starts at the untrained network, whose gain is 0 by construction.
+    # The learning curve starts at the untrained network, the identity: a candidate that ties raw.
     assert log[0]["step"] == 0 and log[0]["pairs_seen"] == 0
     assert log[0]["val_rg5_overall"] == 0.0 and log[0]["val_mma5_overall_raw"] == log[0]["val_mma5_overall_enh"]
-    vals = [r["val_mma5_overall_enh"] for r in log[1:] if "val_mma5_overall_enh" in r]
-    assert len(vals) == 2 and log[2].get("best") is True
-    for r in log[1:]:
-        if "val_rg3_overall" in r:
-            assert r["val_rg3_overall"] == pytest.approx(
-                100 * (r["val_mma3_overall_enh"] / r["val_mma3_overall_raw"] - 1))
-            assert r["val_rg3_viewpoint"] is None  # the two sequences are both illumination ones
-    with safe_open(str(tmp_path / "best.safetensors"), framework="pt") as f:
-        meta = f.metadata()
-    assert float(meta["val_mma5_overall_enh"]) == pytest.approx(max(vals), abs=1e-6)
-    assert int(meta["steps"]) == [r["step"] for r in log if r.get("best")][-1]
+    assert not log[0].get("best")
+    vals = [r for r in log if "val_mma5_overall_enh" in r]
+    assert len(vals) == 3
+    best = None
+    for r in vals:  # a step is kept only when it may ship and beats the identity and every earlier kept step
+        beats = eligible(r) and r["val_mma5_overall_enh"] > max(r["val_mma5_overall_raw"], best or -1)
+        assert bool(r.get("best")) == beats, r
+        best = r["val_mma5_overall_enh"] if beats else best
+        assert r["val_rg3_overall"] == pytest.approx(100 * (r["val_mma3_overall_enh"] / r["val_mma3_overall_raw"] - 1))
+        assert r["val_rg5_illumination"] is not None and r["val_rg5_viewpoint"] is not None  # both halves
+    if best is None:
+        assert not (tmp_path / "best.safetensors").exists()
+    else:
+        with safe_open(str(tmp_path / "best.safetensors"), framework="pt") as f:
+            meta = f.metadata()
+        assert float(meta["val_mma5_overall_enh"]) == pytest.approx(best, abs=1e-6)
+        assert int(meta["steps"]) == [r["step"] for r in log if r.get("best")][-1]
     resumed = Trainer(_cfg(photo_dir, tmp_path, val=str(photo_dir), val_sequences=2, epochs=2))
     resumed.load_checkpoint(tmp_path / "checkpoint.safetensors")
-    assert resumed.best_val == pytest.approx(max(vals))
+    assert resumed.best_val == (None if best is None else pytest.approx(best))
+
+
+def test_selection_never_ships_what_does_not_beat_the_identity(photo_dir, tmp_path):
+    from descpp import load_model, save_weights
+    from descpp.train.selection import select, table
+
+    run = tmp_path / "run"
+    (run / "snapshots").mkdir(parents=True)
+    identity = load_model("orb", dropout=0.0)
+    save_weights(identity, run / "snapshots" / "step_000010.safetensors")
+    noisy = load_model("orb", dropout=0.0)
+    with torch.no_grad():
+        for p in noisy.parameters():
+            p.add_(0.2 * torch.randn_like(p))
+    save_weights(noisy, run / "snapshots" / "step_000020.safetensors")
+    (run / "selected.safetensors").write_bytes(b"stale")
+    cfg = TrainConfig.make(preset="orb", val=str(photo_dir), seed=0)
+    result = select(run, cfg, progress=False)
+    assert [r["step"] for r in result["records"]] == [10, 20]
+    first, second = result["records"]
+    assert first["val_mma5_overall_enh"] == first["val_mma5_overall_raw"]
+    assert all(d == 0.0 for d in first["val_inv_delta3"]) and len(first["val_inv_delta3"]) == 12
+    assert second["val_inv_worst3"] < -0.01 and not second["val_eligible"]  # random weights break matching
+    assert result["selected"] is None and not (run / "selected.safetensors").exists()
+    assert "identity (raw)" in table(result) and "step_000020" in table(result)
+    lines = (run / "selection" / "results.jsonl").read_text().splitlines()
+    select(run, cfg, progress=False)  # a second call reads the stored results
+    assert (run / "selection" / "results.jsonl").read_text().splitlines() == lines
+
+
+def test_boolean_options_can_be_switched_off_from_the_command_line(tmp_path):
+    from descpp.cli import build_parser
+
+    args = build_parser().parse_args(["train", "--data", "homography:x", "--no-val-invariance", "--resample"])
+    assert args.val_invariance is False and args.resample is True
+    assert build_parser().parse_args(["train", "--data", "x"]).val_invariance is None  # the YAML's value stands
 
 
 @pytest.mark.parametrize("options", [dict(binary_loss="tanh"), dict(nce_weight=0.5, nce_temperature=0.1)])

@@ -82,9 +82,10 @@ def _registrars():
     from .slam.vocabulary import register as vocab
     from .hub import register as weights
     from .train.cli import register as train
+    from .train.cli import register_select as select
     from .train.curves import register as curves
 
-    return [demo, evaluation, train, curves, bench, export, slam, vocab, weights]
+    return [demo, evaluation, train, select, curves, bench, export, slam, vocab, weights]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -186,8 +186,9 @@ def split_holdout(folder: str | Path, val_dir: str | Path, n_val: int, seed: int
 SOURCES_FILE = "sources.json"
 
 
-def write_sources(folder: str | Path, sources: dict[str, str]):
-    """Merge ``{file name: origin}`` into ``folder/sources.json``, dropping names no longer in ``folder``."""
+def write_sources(folder: str | Path, sources: dict[str, dict]):
+    """Merge ``{file name: {"package", "path"}}`` into ``folder/sources.json``, dropping names no
+    longer in ``folder``."""
     import json
 
     path = Path(folder) / SOURCES_FILE
@@ -195,3 +196,17 @@ def write_sources(folder: str | Path, sources: dict[str, str]):
     known.update(sources)
     present = {p.name for p in Path(folder).iterdir()}
     path.write_text(json.dumps({k: v for k, v in sorted(known.items()) if k in present}, indent=0))
+
+
+def pool_makeup(folder: str | Path) -> dict[str, int]:
+    """Images of ``folder`` per Debian package, from its ``sources.json`` ("unknown" where absent)."""
+    import json
+
+    path = Path(folder) / SOURCES_FILE
+    known = json.loads(path.read_text()) if path.is_file() else {}
+    counts: dict[str, int] = {}
+    for p in list_images(folder):
+        entry = known.get(p.name)
+        pkg = entry.get("package", "unknown") if isinstance(entry, dict) else "unknown"
+        counts[pkg] = counts.get(pkg, 0) + 1
+    return dict(sorted(counts.items(), key=lambda kv: -kv[1]))

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .augment import photometric, random_homography, warp_image
+from .augment import photometric, random_homography, random_orbit_homography, warp_image
 from .images import list_images, read_image
 
 # D2-Net's protocol drops the sequences whose images exceed 1600 x 1200.
@@ -60,13 +60,18 @@ def load_sequences(root: str | Path, exclude=EXCLUDED) -> list[Sequence]:
 
 
 def synthesize(images_dir: str | Path, out: str | Path, seed: int = 0, max_side: int = 640,
-               kinds=("i", "v")) -> list[Path]:
+               kinds=("i", "v"), warp: str = "corners") -> list[Path]:
     """Write one i_ and one v_ sequence per image of ``images_dir`` in HPatches' layout.
 
     i_: identity geometry, photometric change of increasing strength (gamma, contrast, colour,
-    shadows, blur, noise). v_: homographies of increasing strength (perspective, rotation, scale)
-    with a mild photometric change. ``H_1_k`` is exact by construction.
+    shadows, blur, noise). v_: homographies of increasing strength with a mild photometric change:
+    ``warp="corners"`` shifts corners, rotates within ±30 degrees and scales 0.7-1.4x;
+    ``warp="orbit"`` is a camera orbiting the plane, as HPatches' viewpoint sequences (tilt up to
+    65 degrees, zoom up to 2x either way, roll within ±45 degrees, all growing along the sequence).
+    ``H_1_k`` is exact by construction.
     """
+    if warp not in ("corners", "orbit"):
+        raise ValueError(f"warp must be 'corners' or 'orbit', got {warp!r}")
     import cv2
 
     out = Path(out)
@@ -88,7 +93,8 @@ def synthesize(images_dir: str | Path, out: str | Path, seed: int = 0, max_side:
                     H = np.eye(3)
                     view = photometric(img, rng, strength)
                 else:
-                    H = random_homography(rng, w, h, strength=strength)
+                    H = random_homography(rng, w, h, strength=strength) if warp == "corners" else \
+                        random_orbit_homography(rng, w, h, 45 * strength, 2.0, 65.0, strength)
                     view = photometric(warp_image(img, H), rng, 0.25)
                 cv2.imwrite(str(folder / f"{k}.ppm"), cv2.cvtColor(view, cv2.COLOR_RGB2BGR))
                 np.savetxt(folder / f"H_1_{k}", H)

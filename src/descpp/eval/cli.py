@@ -48,6 +48,8 @@ def register(sub):
     s.add_argument("--out", required=True)
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--max-side", type=int, default=640)
+    s.add_argument("--warp", choices=("corners", "orbit"), default="corners",
+                   help="viewpoint sequences: corner shifts (default) or a camera orbiting the plane")
     s.set_defaults(func=run_synth)
     sm = dsub.add_parser("synth-megadepth", help="render multi-view scenes with depth in MegaDepth's layout")
     sm.add_argument("--images", required=True, help="folder of photos used as textures")
@@ -146,7 +148,7 @@ def run_invariance(args) -> int:
 def run_synth(args) -> int:
     from ..data.hpatches import synthesize
 
-    written = synthesize(args.images, args.out, seed=args.seed, max_side=args.max_side)
+    written = synthesize(args.images, args.out, seed=args.seed, max_side=args.max_side, warp=args.warp)
     print(f"wrote {len(written)} sequences to {args.out}")
     return 0
 
@@ -168,15 +170,17 @@ def run_gather(args) -> int:
     from pathlib import Path
 
     staging = Path(args.staging) if args.staging else Path(args.out).resolve().parent / "staging"
-    files = [f for pkg in (args.package or DEFAULT_PACKAGES) for f in package_files(pkg, staging)]
+    package_of = {f: pkg for pkg in (args.package or DEFAULT_PACKAGES) for f in package_files(pkg, staging)}
+    files = sorted(package_of)
     if args.include:
         files = [f for f in files if re.search(args.include, str(f))]
     report = gather(files, args.out, args.min_side, args.max_side, args.max_images, args.exclude,
                     progress=not args.json)
-    write_sources(args.out, report.sources)
+    sources = {name: {"package": package_of[Path(src)], "path": src} for name, src in report.sources.items()}
+    write_sources(args.out, sources)
     held = split_holdout(args.out, args.val_out, args.val_count, args.seed) if args.val_out else []
     if held:
-        write_sources(args.val_out, {p.name: report.sources.get(p.name, "") for p in held})
+        write_sources(args.val_out, {p.name: sources[p.name] for p in held if p.name in sources})
     summary = {"candidates": len(files), "kept": len(report.kept) - len(held), "validation": len(held),
                "skipped": report.skipped, "out": args.out, "val_out": args.val_out}
     print(json.dumps(summary) if args.json else

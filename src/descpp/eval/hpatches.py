@@ -60,12 +60,26 @@ class FeatureCache:
         return feats
 
 
+def balanced(seqs: list, limit: int | None) -> list:
+    """At most ``limit`` sequences, alternating illumination and viewpoint (name order within
+    each) so that a short evaluation still covers both halves."""
+    if limit is None or limit >= len(seqs):
+        return seqs
+    halves = [[s for s in seqs if s.kind == k] for k in ("illumination", "viewpoint")]
+    out = []
+    while len(out) < limit:
+        for h in halves:
+            if h and len(out) < limit:
+                out.append(h.pop(0))
+    return sorted(out, key=lambda s: s.name)
+
+
 def evaluate(root: str | Path, methods: list[Method], cache_dir: str | Path | None = None,
              progress: bool = True, max_sequences: int | None = None) -> dict:
     """Run the protocol for every method; returns the JSON-ready results dict."""
     from tqdm import tqdm
 
-    seqs = load_sequences(root)[:max_sequences]
+    seqs = balanced(load_sequences(root), max_sequences)
     cache = FeatureCache(cache_dir)
     results = {"root": str(root), "thresholds": list(THRESHOLDS), "methods": {},
                "n_pairs": {"overall": 5 * len(seqs),

@@ -48,6 +48,20 @@ def register_eval(sub):
     e.add_argument("--plot", default=None, help="trajectories and TMP over time (PNG)")
     e.add_argument("--tum-dir", default=None, help="write each run's trajectory in TUM format here")
     e.set_defaults(func=run_eval)
+    o = ssub.add_parser("orbslam2", help="the real ORB-SLAM2 (stereo, headless) with raw vs enhanced ORB")
+    o.add_argument("--sequence", action="append", required=True, help="KITTI-layout sequence folder; repeatable")
+    o.add_argument("--method", action="append", required=True, help="orb | orb+descpp[:WEIGHTS]; repeatable")
+    o.add_argument("--vocabulary", action="append", required=True, metavar="METHOD=FILE",
+                   help="the DBoW2 text vocabulary each method runs with (descpp vocab build); repeatable")
+    o.add_argument("--runs", type=int, default=3)
+    o.add_argument("--binary", default=None,
+                   help="stereo_kitti built by integrations/orbslam/orbslam2/build.sh "
+                        "(default: $DESCPP_ORBSLAM2_BUILD/bin, else ~/.cache/descpp/orbslam2/bin)")
+    o.add_argument("--n-features", type=int, default=2000, help="ORBextractor.nFeatures (ORB-SLAM2's KITTI value)")
+    o.add_argument("--work", default="orbslam2_runs", help="settings, exported model and each run's logs")
+    o.add_argument("--timeout", type=float, default=1800.0, help="seconds a run may take")
+    o.add_argument("--json", default=None)
+    o.set_defaults(func=run_orbslam2)
 
 
 def run_eval(args) -> int:
@@ -63,4 +77,39 @@ def run_eval(args) -> int:
         Path(args.json).write_text(json.dumps({k: v for k, v in res.items() if k != "_traj"}, indent=2))
     if args.plot:
         plot_runs(res, args.plot)
+    return 0
+
+
+def default_orbslam2_binary():
+    import os
+    from pathlib import Path
+
+    root = os.environ.get("DESCPP_ORBSLAM2_BUILD") or Path.home() / ".cache" / "descpp" / "orbslam2"
+    return Path(root) / "bin" / "stereo_kitti"
+
+
+def run_orbslam2(args) -> int:
+    import json
+    from pathlib import Path
+
+    from .evaluate import summary_table
+    from .orbslam2 import ORBSLAM2Settings, evaluate_orbslam2
+
+    binary = Path(args.binary) if args.binary else default_orbslam2_binary()
+    if not binary.is_file():
+        raise FileNotFoundError(f"ORB-SLAM2 is not built at {binary}: run bash integrations/orbslam/orbslam2/build.sh"
+                                " (or pass --binary)")
+    vocabularies = {}
+    for item in args.vocabulary:
+        method, eq, path = item.partition("=")
+        if not eq or not path:
+            raise ValueError(f"--vocabulary takes METHOD=FILE, got {item!r}")
+        if not Path(path).is_file():
+            raise FileNotFoundError(f"vocabulary for {method!r} not found: {path}")
+        vocabularies[method] = path
+    res = evaluate_orbslam2(args.sequence, args.method, vocabularies, binary, args.work, runs=args.runs,
+                            options=ORBSLAM2Settings(n_features=args.n_features), timeout=args.timeout)
+    print(summary_table(res))
+    if args.json:
+        Path(args.json).write_text(json.dumps(res, indent=2))
     return 0

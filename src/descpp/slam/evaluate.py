@@ -86,8 +86,12 @@ def segment_ate(est: np.ndarray, gt: np.ndarray, results) -> tuple[float, list[f
     Segments of fewer than 3 tracked frames cannot be aligned and add no error. The alignment is
     :func:`~descpp.slam.trajectory.umeyama` (SE(3)), which agrees with evo's (tested).
     """
-    seg = np.array([f.segment for f in results])
-    ok = np.array([f.state != "lost" for f in results])
+    return segment_ate_arrays(est, gt, np.array([f.segment for f in results]),
+                              np.array([f.state != "lost" for f in results]))
+
+
+def segment_ate_arrays(est: np.ndarray, gt: np.ndarray, seg: np.ndarray, ok: np.ndarray) -> tuple[float, list[float]]:
+    """:func:`segment_ate` on arrays: (N, 4, 4) poses, (N,) map index and (N,) tracked flags."""
     errors, per_segment = [], []
     for k in np.unique(seg):
         sel = (seg == k) & ok
@@ -103,17 +107,20 @@ def segment_ate(est: np.ndarray, gt: np.ndarray, results) -> tuple[float, list[f
 
 def summary_table(res: dict) -> str:
     lines = [f"Runs tracking under {MIN_TRACKED:.0%} of the frames are marked FAILED: their ATE measures nothing.\n",
-             "| sequence | method | ATE RMSE [m] mean ± std | TMP mean ± std | tracked | ms/frame (extract / enhance / stereo / track / BA) |",
+             "| sequence | method | ATE RMSE [m] mean ± std | TMP mean ± std | tracked | ms/frame ({}) |",
              "|---|---|---|---|---|---|"]
+    keys = None
     for name, entry in res["sequences"].items():
         for m, r in entry["methods"].items():
             t = r["time_per_frame_ms"]
-            times = " / ".join(f"{t.get(k, 0):.0f}" for k in ("extract", "enhance", "stereo", "track", "local_ba"))
+            keys = keys or [k for k in ("extract", "enhance", "stereo", "track", "local_ba") if k in t]
+            times = " / ".join(f"{t.get(k, 0):.0f}" for k in keys)
             lines.append(f"| {name} | {m} | {r['ate_mean']:.4f} ± {r['ate_std']:.4f} | "
                          f"{r['tmp_mean']:.1f} ± {r['tmp_std']:.1f} | {100 * r['tracked_fraction']:.0f} %"
                          + ("" if r.get("reliable", True) else f" (FAILED: {r['failed_runs']} of {len(r['ate_rmse'])} runs)")
                          + (f", {r['segments_mean']:.1f} maps" if r.get("segments_mean", 1) > 1 else "")
                          + f" | {times} |")
+    lines[1] = lines[1].format(" / ".join(k.replace("local_ba", "BA") for k in keys or ()))
     return "\n".join(lines)
 
 

@@ -123,7 +123,8 @@ def save_text(voc: Vocabulary, path: str | Path):
     for node in range(1, len(voc.parents)):
         d = " ".join(str(int(b)) for b in voc.descriptors[node])
         lines.append(f"{voc.parents[node]} {int(voc.is_leaf[node])} {d} {voc.weights[node]:.6f}")
-    Path(path).write_text("\n".join(lines) + "\n")
+    # No newline after the last node: ORB-SLAM2's loader (unpatched) reads one as an empty node.
+    Path(path).write_text("\n".join(lines))
 
 
 def load_text(path: str | Path) -> Vocabulary:

@@ -49,7 +49,9 @@ class TrainConfig:
     snapshot_every: int | None = None  # steps: also keep OUT/snapshots/step_XXXXXX.safetensors (weights)
     cache: str | None = None        # feature pool folder (default OUT/cache); runs may share one
     checkpoint_every: int = 25      # steps
-    val_sequences: int = 8
+    val_sequences: int | None = None  # None: every sequence; else half illumination, half viewpoint
+    val_warp: str = "orbit"         # viewpoint validation sequences: "orbit" (strong perspective) or "corners"
+    val_invariance: bool = True     # validate on the invariance table too (descpp eval invariance)
     tensorboard: bool = False
     threads: int | None = None
     megadepth_allow_pickle: bool = False  # the published scene_info files need it; trust the source

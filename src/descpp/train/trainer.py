@@ -16,7 +16,7 @@ from ..api import load_model
 from ..weights import save_weights
 from .config import TrainConfig
 from .objective import STAT_KEYS, pair_inputs, pair_objective
-from .validation import SELECT_ON, validate
+from .validation import SELECT_ON, improves, validate
 
 
 def lr_factor(step: int, warmup: int, total: int, min_ratio: float) -> float:
@@ -183,8 +183,9 @@ class Trainer:
         bar = tqdm(total=last_step, initial=self.step, disable=self.rank != 0, desc="train")
         record: dict = {}
         t0 = time.time()
-        if self.step == 0 and self.cfg.val:  # the curve starts at the untrained network
+        if self.step == 0 and self.cfg.val:  # the curve starts at the initial network, a candidate too
             start = {"step": 0, "pairs_seen": 0, **(self.validate() or {})}
+            self.keep_if_best(start)
             if log is not None:
                 log.write(json.dumps(start) + "\n")
                 log.flush()
@@ -222,10 +223,11 @@ class Trainer:
         return record
 
     def keep_if_best(self, record: dict):
-        """Save ``OUT/best.safetensors`` when the enhanced validation MMA@5 (overall) is the best so far."""
-        val = record.get(SELECT_ON)
-        if val is None or (self.best_val is not None and val <= self.best_val):
+        """Save ``OUT/best.safetensors`` when this validation may ship and beats the identity and
+        every earlier kept step (:func:`~descpp.train.validation.improves`)."""
+        if self.rank != 0 or not improves(record, self.best_val):
             return
+        val = record[SELECT_ON]
         self.best_val = val
         record["best"] = True
         save_weights(self.model, self.out / "best.safetensors",

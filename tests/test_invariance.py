@@ -1,0 +1,228 @@
+"""Orbit warps, the one-change-at-a-time evaluation, weighted folders and the selection rule."""
+import json
+import math
+import struct
+import zlib
+
+import numpy as np
+import pytest
+
+from descpp.data.augment import in_front, orbit_homography, random_orbit_homography, warp_image, warp_points
+
+
+def test_orbit_homography_roll_zoom_and_tilt():
+    w = h = 201
+    c = np.array([100.0, 100.0])
+    H = orbit_homography(w, h, rotation_deg=90)
+    assert np.allclose(warp_points(H, [c, c + [50, 0]]), [c, c + [0, 50]], atol=1e-9)  # y points down
+    H = orbit_homography(w, h, zoom=2.0)
+    assert np.allclose(warp_points(H, [c + [30, -10]]), [c + [60, -20]], atol=1e-9)
+    H = orbit_homography(w, h, tilt_deg=60, tilt_axis_deg=0)
+    on_axis = warp_points(H, [c + [-80, 0], c + [80, 0]])
+    assert np.allclose(on_axis, [c + [-80, 0], c + [80, 0]], atol=1e-9)  # the tilt axis stays put
+    across = warp_points(H, [c + [0, -80], c + [0, 80]]) - c
+    assert abs(across[0, 1]) < 80 and abs(across[1, 1]) < 80  # foreshortened across the axis...
+    assert abs(abs(across[0, 1]) - abs(across[1, 1])) > 10     # ...and unevenly: perspective, not affine
+    with pytest.raises(ValueError, match="tilt"):
+        orbit_homography(w, h, tilt_deg=90)
+
+
+def test_points_behind_the_second_camera_are_flagged_and_blank():
+    w = h = 200
+    H = orbit_homography(w, h, zoom=0.5, tilt_deg=80, tilt_axis_deg=0, focal=150)
+    far = np.array([[100.0, -2000.0], [100.0, 2000.0]])
+    assert in_front(H, far).tolist().count(False) == 1  # one side of the plane passes the horizon
+    img = np.full((h, w, 3), 200, np.uint8)
+    out = warp_image(img, H)
+    Hinv = np.linalg.inv(H)
+    ys, xs = np.mgrid[0:h, 0:w]
+    behind = (Hinv[2, 0] * xs + Hinv[2, 1] * ys + Hinv[2, 2]) <= 0
+    assert behind.any() and (out[behind] == 0).all()
+
+
+def test_random_orbit_ranges():
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        H = random_orbit_homography(rng, 300, 300, max_rotation_deg=180, max_zoom=2.0, max_tilt_deg=70)
+        assert np.isfinite(H).all()
+        assert warp_points(H, [[149.5, 149.5]])[0] == pytest.approx([149.5, 149.5])
+    weak = random_orbit_homography(np.random.default_rng(1), 300, 300, 0.0, 2.0, 70.0, strength=0.0)
+    assert np.allclose(weak, np.eye(3), atol=1e-12)
+    with pytest.raises(ValueError, match="max_zoom"):
+        random_orbit_homography(rng, 300, 300, max_zoom=0.5)
+
+
+def test_orbit_pairs_mark_points_behind_the_camera_invalid(photo_dir):
+    from descpp.data.homography_pairs import HomographyPairs, PairOptions
+
+    ds = HomographyPairs(photo_dir, PairOptions(crop=160, max_keypoints=128, warp="orbit", clean_reference=True))
+    for i in range(4):
+        pair = ds.get(i)
+        wab, ok = pair.warp_ab()
+        assert (in_front(pair.H, pair.feats_a["keypoints"]) | ~ok).all()
+        assert ((wab[ok] >= 0) & (wab[ok] <= 159)).all()
+    with pytest.raises(ValueError, match="warp"):
+        PairOptions(warp="spin")
+
+
+def test_weighted_folders(tmp_path, photo_dir):
+    import shutil
+
+    from descpp.data.homography_pairs import HomographyPairs, PairOptions, parse_folders
+
+    assert parse_folders("a,b@3") == [(tmp_path.__class__("a"), 0.25), (tmp_path.__class__("b"), 0.75)]
+    with pytest.raises(ValueError, match="weight"):
+        parse_folders("a@x")
+    with pytest.raises(ValueError, match="> 0"):
+        parse_folders("a@0")
+    other = tmp_path / "other"
+    other.mkdir()
+    shutil.copy(sorted(photo_dir.glob("*.png"))[0], other / "only.png")
+    ds = HomographyPairs(f"{photo_dir},{other}@3", PairOptions(crop=64))
+    rng = np.random.default_rng(0)
+    draws = [ds._draw_image(rng) for _ in range(2000)]
+    share = np.mean([ds.paths[k].parent == other for k in draws])
+    assert share == pytest.approx(0.75, abs=0.04)
+
+
+def _rcc(version: int, files: dict[str, tuple[bytes, bool]]) -> bytes:
+    """A Qt resource bundle as rcc writes it: root -> one directory 'res' -> the files."""
+    names, name_at = b"", {}
+    for n in ["res", *files]:
+        name_at[n] = len(names)
+        utf = n.encode("utf-16-be")
+        names += struct.pack(">HI", len(n), 0) + utf
+    data, data_at = b"", {}
+    for n, (payload, compress) in files.items():
+        blob = struct.pack(">I", len(payload)) + zlib.compress(payload) if compress else payload
+        data_at[n] = len(data)
+        data += struct.pack(">I", len(blob)) + blob
+    extra = b"" if version == 1 else b"\0" * 8
+    tree = struct.pack(">IHII", 0, 2, 1, 1) + extra                # root: 1 child at index 1
+    tree += struct.pack(">IHII", name_at["res"], 2, len(files), 2) + extra
+    for n, (_, compress) in files.items():
+        tree += struct.pack(">IHHHI", name_at[n], 1 if compress else 0, 0, 0, data_at[n]) + extra
+    head = 20 if version < 3 else 24
+    t, d = head, head + len(tree)
+    nm = d + len(data)
+    header = b"qres" + struct.pack(">IIII", version, t, d, nm) + (b"\0\0\0\0" if version >= 3 else b"")
+    return header + tree + data + names
+
+
+@pytest.mark.parametrize("version", [1, 2, 3])
+def test_qt_resource_bundles_are_read(tmp_path, version):
+    from descpp.data.gather import _unpack_rcc_images
+    from descpp.data.qt_resources import rcc_files
+
+    png = b"\x89PNG fake image bytes" * 10
+    path = tmp_path / "a.rcc"
+    path.write_bytes(_rcc(version, {"x.png": (png, True), "notes.txt": (b"hello", False)}))
+    assert rcc_files(path) == {"/res/x.png": png, "/res/notes.txt": b"hello"}
+    written = _unpack_rcc_images(path, tmp_path / "out")
+    assert [p.relative_to(tmp_path / "out").as_posix() for p in written] == ["res/x.png"]
+    assert written[0].read_bytes() == png
+    (tmp_path / "bad.rcc").write_bytes(b"nope" * 10)
+    with pytest.raises(ValueError, match="qres"):
+        rcc_files(tmp_path / "bad.rcc")
+
+
+def test_changes_parse_and_validate():
+    from descpp.eval.invariance import DEFAULT_CHANGES, Change, parse_change
+
+    assert parse_change("rotation:90") == Change("rotation", 90.0)
+    assert [c.label for c in DEFAULT_CHANGES][:3] == ["zoom 1.4x", "zoom 1.6x", "zoom 2x"]
+    with pytest.raises(ValueError, match="FAMILY:VALUE"):
+        parse_change("rotation")
+    with pytest.raises(ValueError, match="unknown change"):
+        parse_change("shear:3")
+    with pytest.raises(ValueError, match="tilt"):
+        Change("tilt", 95)
+
+
+class _PoseDependentEnhancer:
+    """Flips descriptor bits by each keypoint's orientation sector: pose-dependent on purpose."""
+
+    trained = True
+
+    def enhance(self, feats):
+        desc = feats["descriptors"].copy()
+        sector = (np.asarray(feats["oris"]) // (math.pi / 2)).astype(int) % 4
+        for s in range(1, 4):
+            desc[sector == s, : 8 * s] ^= 0xFF
+        return {**feats, "descriptors": desc}
+
+
+class _Identity:
+    trained = True
+
+    def enhance(self, feats):
+        return dict(feats)
+
+
+def test_invariance_table_finds_a_pose_dependent_enhancer(photo_dir, tmp_path):
+    from descpp.eval.invariance import Change, evaluate_invariance, markdown_table, plot_invariance, worst_delta
+    from descpp.methods import Method
+
+    changes = (Change("rotation", 90), Change("photometric", 0.5))
+    methods = [Method("orb+same", "orb", enhancer=_Identity(), n_features=500),
+               Method("orb+pose", "orb", enhancer=_PoseDependentEnhancer(), n_features=500)]
+    res = evaluate_invariance(photo_dir, methods, changes, cache_dir=tmp_path, progress=False)
+    assert list(res["methods"]) == ["orb", "orb+same", "orb+pose"]  # the raw baseline was added
+    assert res["methods"]["orb+same"]["delta3"] == [0.0, 0.0]
+    rot, photo = res["methods"]["orb+pose"]["delta3"]
+    assert rot < -0.3          # every keypoint's sector changes under a 90 degree roll
+    assert rot < photo - 0.2   # a photometric change leaves most orientations in their sector
+    assert worst_delta(res, "orb+pose") == rot
+    assert "| rotation 90 deg |" in markdown_table(res)
+    plot_invariance(res, tmp_path / "inv.png")
+    assert (tmp_path / "inv.png").stat().st_size > 1000
+    again = evaluate_invariance(photo_dir, methods[:1], changes, cache_dir=tmp_path, progress=False)
+    assert again["methods"]["orb"]["mma"] == res["methods"]["orb"]["mma"]  # the cached raw features
+
+
+def test_eval_invariance_command(photo_dir, tmp_path):
+    from descpp.cli import main
+
+    out = tmp_path / "r.json"
+    assert main(["eval", "invariance", "--images", str(photo_dir), "--method", "orb+descpp",
+                 "--change", "zoom:1.4", "--n-features", "300", "--json", str(out)]) == 0
+    res = json.loads(out.read_text())
+    assert [r["label"] for r in res["rows"]] == ["zoom 1.4x"] and "orb" in res["methods"]
+    assert main(["eval", "invariance", "--images", str(photo_dir), "--method", "orb", "--change", "zoom"]) == 2
+
+
+def test_selection_rule():
+    from descpp.train.validation import eligible, improves
+
+    base = {"val_mma5_overall_raw": 0.5, "val_mma5_overall_enh": 0.55, "val_rg5_illumination": 5.0,
+            "val_rg5_viewpoint": 1.0, "val_inv_worst3": -0.005}
+    assert eligible(base) and improves(base, None)
+    assert not improves(base, 0.56)                                    # an earlier kept step was better
+    assert not eligible({**base, "val_rg5_viewpoint": -0.1})           # loses on one half
+    assert not eligible({**base, "val_inv_worst3": -0.02})             # loses on an invariance row
+    assert not improves({**base, "val_mma5_overall_enh": 0.5}, None)   # ties the identity: not shipped
+    assert eligible({k: v for k, v in base.items() if k != "val_inv_worst3"})
+
+
+def test_balanced_subset_covers_both_halves(synth_hpatches):
+    from descpp.data.hpatches import load_sequences
+    from descpp.eval.hpatches import balanced
+
+    seqs = load_sequences(synth_hpatches)
+    two = balanced(seqs, 2)
+    assert sorted(s.kind for s in two) == ["illumination", "viewpoint"]
+    assert balanced(seqs, None) == seqs
+
+
+def test_orbit_synthetic_benchmark_is_exact(photo_dir, tmp_path):
+    from descpp.data.hpatches import load_sequences, synthesize
+
+    synthesize(photo_dir, tmp_path, seed=1, max_side=200, kinds=("v",), warp="orbit")
+    seq = load_sequences(tmp_path)[0]
+    strengths = []
+    for H in seq.homographies:
+        corners = np.array([[0, 0], [199, 0], [199, 149], [0, 149]], float)
+        strengths.append(np.abs(warp_points(H, corners) - corners).mean())
+    assert strengths[-1] > strengths[0]  # the change grows along the sequence
+    with pytest.raises(ValueError, match="warp"):
+        synthesize(photo_dir, tmp_path / "x", warp="nope")
