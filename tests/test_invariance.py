@@ -226,3 +226,40 @@ def test_orbit_synthetic_benchmark_is_exact(photo_dir, tmp_path):
     assert strengths[-1] > strengths[0]  # the change grows along the sequence
     with pytest.raises(ValueError, match="warp"):
         synthesize(photo_dir, tmp_path / "x", warp="nope")
+
+
+def test_distance_samples_find_the_true_match_and_the_window_rival():
+    from descpp.eval.distances import distance_samples, summarise
+
+    rng = np.random.default_rng(0)
+    kp1 = np.array([[10.0, 10.0], [50.0, 50.0], [90.0, 90.0]])
+    kp2 = np.array([[11.0, 10.0], [58.0, 50.0], [51.0, 51.0], [300.0, 300.0]])  # 1's rival 8 px away
+    d1 = rng.integers(0, 256, (3, 32), dtype=np.uint8)
+    d2 = np.zeros((4, 32), np.uint8)
+    d2[0] = d1[0]
+    d2[0, 0] ^= 0b111        # 3 bits from its true match
+    d2[2] = d1[1]
+    d2[2, :2] ^= 0xFF        # 16 bits
+    d2[1] = d1[1]
+    d2[1, 5] ^= 0b1          # the rival is closer in descriptor space: 1 bit
+    d2[3] = d1[2]            # identical but 297 px away: no true match for keypoint 2
+    true, false = distance_samples(kp1, d1, kp2, d2, np.eye(3), radius_true=3, window=15)
+    assert true.tolist() == [3, 16]
+    assert false[0] == 257 and false[1] == 1  # no rival near keypoint 0; keypoint 1's rival wins
+    s = summarise(true, false)
+    assert s["samples"] == 2 and s["true_wins_window"] == 0.5 and s["true_under_th_low"] == 1.0
+    assert s["accepted_th_high_ratio0.9"] == 0.5
+
+
+def test_eval_distances_command(synth_hpatches, tmp_path):
+    from descpp.cli import main
+
+    out = tmp_path / "d.json"
+    assert main(["eval", "distances", "--root", str(synth_hpatches), "--method", "orb", "--method", "orb+descpp",
+                 "--n-features", "300", "--json", str(out), "--plot", str(tmp_path / "d.png")]) == 0
+    res = json.loads(out.read_text())
+    for m in ("orb", "orb+descpp"):
+        s = res["methods"][m]["overall"]
+        assert s["samples"] > 100 and 0 < s["true_median"] < s["false_median"]
+    assert (tmp_path / "d.png").stat().st_size > 1000
+    assert main(["eval", "distances", "--root", str(synth_hpatches), "--method", "sift"]) == 2

@@ -35,7 +35,9 @@ out="$(cd "$out" && pwd)"
 log="$out/build.log"
 
 digest() { cat "$@" | sha256sum | cut -c1-16; }
-run() {  # a build step, its output appended to the log; on failure the log's end is shown
+fresh_log=1
+run() {  # a build step, its output appended to this call's log; on failure the log's end is shown
+  if [ "$fresh_log" = 1 ]; then : >"$log"; fresh_log=0; fi
   "$@" >>"$log" 2>&1 || { echo "build.sh: failed: $*" >&2; tail -n 40 "$log" >&2; exit 1; }
 }
 # A stage runs again only when its stamp (a digest of everything it reads) changes.
@@ -55,7 +57,6 @@ if ! stage_done pangolin "$pangolin_key"; then
     off="$off -DBUILD_$o=OFF"
   done
   # shellcheck disable=SC2086  # $off is a list of flags
-  : >"$log"
   run cmake -S "$out/src/Pangolin" -B "$out/pangolin-build" -DCMAKE_BUILD_TYPE=Release \
       -DCMAKE_INSTALL_PREFIX="$out/pangolin" $off
   run cmake --build "$out/pangolin-build" -j "$jobs"
@@ -72,10 +73,23 @@ if ! stage_done orbslam2 "$orb_key"; then
   for p in "$here"/[0-9][0-9]-*.patch; do
     run patch -d "$src" -p1 --forward -i "$p"
   done
-  for lib in DBoW2 g2o; do
-    run cmake -S "$src/Thirdparty/$lib" -B "$src/Thirdparty/$lib/build" -DCMAKE_BUILD_TYPE=Release
-    run cmake --build "$src/Thirdparty/$lib/build" -j "$jobs"
-  done
+  # DBoW2 and g2o depend on the sources and patch 01 only: their libraries (and g2o's generated
+  # config.h) are kept aside and restored while those are unchanged.
+  thirdparty_key="$(digest "$orb_tar" "$here"/01-*.patch "$0")"
+  if stage_done thirdparty "$thirdparty_key"; then
+    cp -a "$out/thirdparty/DBoW2/lib" "$src/Thirdparty/DBoW2/"
+    cp -a "$out/thirdparty/g2o/lib" "$out/thirdparty/g2o/config.h" "$src/Thirdparty/g2o/"
+  else
+    rm -rf "$out/thirdparty"
+    for lib in DBoW2 g2o; do
+      run cmake -S "$src/Thirdparty/$lib" -B "$src/Thirdparty/$lib/build" -DCMAKE_BUILD_TYPE=Release
+      run cmake --build "$src/Thirdparty/$lib/build" -j "$jobs"
+      mkdir -p "$out/thirdparty/$lib"
+      cp -a "$src/Thirdparty/$lib/lib" "$out/thirdparty/$lib/"
+    done
+    cp -a "$src/Thirdparty/g2o/config.h" "$out/thirdparty/g2o/"
+    echo "$thirdparty_key" >"$out/thirdparty.stamp"
+  fi
   run cmake -S "$src" -B "$src/build" -DCMAKE_BUILD_TYPE=Release -DDESCPP_KIT="$kit" \
       -DCMAKE_PREFIX_PATH="$torch_prefix;$out/pangolin"
   run cmake --build "$src/build" -j "$jobs" --target stereo_kitti

@@ -41,6 +41,18 @@ def register(sub):
     v.add_argument("--markdown", default=None, help="write the markdown table here")
     v.set_defaults(func=run_invariance)
 
+    t = esub.add_parser("distances", help="Hamming distances of true and false ORB matches vs ORB-SLAM2's thresholds")
+    t.add_argument("--root", required=True, help="folder in hpatches-sequences-release layout")
+    t.add_argument("--method", action="append", required=True, help="orb | orb+descpp[:WEIGHTS]; repeatable")
+    t.add_argument("--n-features", type=int, default=2000, help="keypoints per image (ORB-SLAM2's KITTI 2000)")
+    t.add_argument("--max-sequences", type=int, default=None)
+    t.add_argument("--window", type=float, default=15.0, help="search window radius (pixels)")
+    t.add_argument("--cache", default=None, help="raw feature cache folder")
+    t.add_argument("--json", default=None, help="write results JSON here ('-' for stdout)")
+    t.add_argument("--plot", default=None, help="histograms (PNG)")
+    t.add_argument("--markdown", default=None)
+    t.set_defaults(func=run_distances)
+
     d = sub.add_parser("data", help="datasets")
     dsub = d.add_subparsers(dest="data_command", required=True)
     s = dsub.add_parser("synth-hpatches", help="write a synthetic benchmark in HPatches' layout")
@@ -142,6 +154,18 @@ def run_invariance(args) -> int:
     from ..cli import emit_results
 
     emit_results(results, markdown_table(results), args.json, args.markdown, plot_invariance, args.plot)
+    return 0
+
+
+def run_distances(args) -> int:
+    from .distances import distance_statistics, markdown_table, plot_distances
+
+    methods = _methods(args.method, args.n_features)
+    res = distance_statistics(args.root, methods, cache_dir=args.cache, max_sequences=args.max_sequences,
+                              window=args.window)
+    from ..cli import emit_results
+
+    emit_results(res, markdown_table(res), args.json, args.markdown, plot_distances, args.plot)
     return 0
 
 

@@ -161,6 +161,7 @@ def register(sub):
     b.add_argument("--L", type=int, default=6)
     b.add_argument("--n-features", type=int, default=1000)
     b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--max-images", type=int, default=None, help="a seeded random subset of the folder")
     b.add_argument("--out", required=True)
     b.set_defaults(func=run_build)
 
@@ -174,12 +175,25 @@ def run_build(args) -> int:
     method = parse_method(args.method, args.n_features)
     if method.preset != "orb":
         raise ValueError("vocabularies are built for binary ORB descriptors")
+    import time
+
+    import numpy as np
+
     extractor, enhancer = method.build()
+    paths = list_images(args.images)
+    if args.max_images is not None and args.max_images < len(paths):
+        pick = np.random.default_rng(args.seed).choice(len(paths), args.max_images, replace=False)
+        paths = [paths[i] for i in sorted(pick)]
+    t0 = time.perf_counter()
     descs = []
-    for path in tqdm(list_images(args.images), desc="features"):
+    for path in tqdm(paths, desc="features"):
         f = extractor(read_image(path))
         descs.append((enhancer.enhance(f) if enhancer else f)["descriptors"])
+    t1 = time.perf_counter()
     voc = build_vocabulary(descs, args.k, args.L, args.seed)
     save_text(voc, args.out)
-    print(f"wrote {args.out}: {voc.n_words} words, {len(voc.parents) - 1} nodes from {len(descs)} images")
+    t2 = time.perf_counter()
+    print(f"wrote {args.out}: k {args.k}, L {args.L}, {voc.n_words} words, {len(voc.parents) - 1} nodes from "
+          f"{len(descs)} images ({sum(len(d) for d in descs)} descriptors, {args.method}); "
+          f"features {t1 - t0:.0f} s, clustering {t2 - t1:.0f} s")
     return 0
