@@ -209,3 +209,11 @@ def test_shipped_training_configs_parse(preset):
 
     cfg = TrainConfig.from_yaml(Path(__file__).resolve().parents[1] / "configs" / f"{preset}_cpu.yaml")
     assert cfg.preset == preset and cfg.identity_fraction == 0.5 and cfg.boost_weight == 1.0
+
+
+def test_invariance_campaign_config_parses():
+    from pathlib import Path
+
+    cfg = TrainConfig.from_yaml(Path(__file__).resolve().parents[1] / "configs" / "orb_invariant.yaml")
+    assert (cfg.warp, cfg.max_rotation_deg, cfg.max_zoom, cfg.max_tilt_deg) == ("orbit", 180, 2.0, 70)
+    assert cfg.clean_reference is True and cfg.init == "default" and cfg.bf16 is False
