@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .images import IMAGE_SUFFIXES, SKIMAGE_PHOTOS, list_images, skimage_data_dir
+from .images import IMAGE_SUFFIXES, SKIMAGE_PHOTOS, limit_side, list_images, skimage_data_dir
 
 # Reserved for independent evaluation: never train, tune or test on them.
 RESERVED_PACKAGES = frozenset({
@@ -158,9 +158,7 @@ def gather(files, out: str | Path, min_side: int = 256, max_side: int = 1024, ma
             report.skip("duplicate")
             continue
         seen.append(h)
-        f = max_side / max(img.shape[:2])
-        if f < 1:
-            img = cv2.resize(img, None, fx=f, fy=f, interpolation=cv2.INTER_AREA)
+        img = limit_side(img, max_side)
         ok, png = cv2.imencode(".png", img)
         target = out / (hashlib.sha1(png.tobytes()).hexdigest()[:16] + ".png")
         target.write_bytes(png.tobytes())

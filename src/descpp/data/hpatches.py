@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from .augment import photometric, random_homography, random_orbit_homography, warp_image
-from .images import list_images, read_image
+from .images import limit_side, list_images, read_image
 
 # D2-Net's protocol drops the sequences whose images exceed 1600 x 1200.
 EXCLUDED = ("i_contruction", "i_crownnight", "i_dc", "i_pencils", "i_whitebuilding",
@@ -78,9 +78,7 @@ def synthesize(images_dir: str | Path, out: str | Path, seed: int = 0, max_side:
     written = []
     for j, path in enumerate(list_images(images_dir)):
         img = read_image(path)
-        f = max_side / max(img.shape[:2])
-        if f < 1:
-            img = cv2.resize(img, None, fx=f, fy=f, interpolation=cv2.INTER_AREA)
+        img = limit_side(img, max_side)
         h, w = img.shape[:2]
         for kind in kinds:
             rng = np.random.default_rng([seed, j, ord(kind)])

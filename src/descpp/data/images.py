@@ -35,6 +35,14 @@ def read_image(path: str | Path, gray: bool = False) -> np.ndarray:
     return img if gray else cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
+def limit_side(img: np.ndarray, max_side: int) -> np.ndarray:
+    """``img`` shrunk (area interpolation) so that its longer side is at most ``max_side``; as is if it fits."""
+    import cv2
+
+    f = max_side / max(img.shape[:2])
+    return cv2.resize(img, None, fx=f, fy=f, interpolation=cv2.INTER_AREA) if f < 1 else img
+
+
 def skimage_data_dir() -> Path:
     import skimage.data
 

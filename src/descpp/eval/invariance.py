@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ..data.augment import orbit_homography, photometric, warp_image
-from ..data.images import list_images, read_image
+from ..data.images import limit_side, list_images, read_image
 from ..matching import match
 from ..methods import Method, parse_method
 from .hpatches import THRESHOLDS, FeatureCache, pair_accuracy
@@ -82,7 +82,6 @@ def evaluate_invariance(images, methods: list[Method], changes=DEFAULT_CHANGES, 
     ``rows`` (one per change), ``methods[name]["mma"]`` (rows x thresholds) and, for an enhanced
     method, ``methods[name]["delta3"]`` (its MMA@3 minus its raw extractor's, per row).
     """
-    import cv2
     from tqdm import tqdm
 
     paths = list_images(images) if isinstance(images, (str, Path)) else [Path(p) for p in images]
@@ -97,19 +96,20 @@ def evaluate_invariance(images, methods: list[Method], changes=DEFAULT_CHANGES, 
     per = {m.name: np.zeros((len(changes), len(THRESHOLDS))) for m in methods}
     n_matches = {m.name: np.zeros(len(changes)) for m in methods}
     for j, path in enumerate(tqdm(paths, desc="invariance", disable=not progress)):
-        img = read_image(path)
-        f = max_side / max(img.shape[:2])
-        if f < 1:
-            img = cv2.resize(img, None, fx=f, fy=f, interpolation=cv2.INTER_AREA)
+        img = limit_side(read_image(path), max_side)
         rng = np.random.default_rng([seed, j])
         views = [c.apply(img, rng) for c in changes]
         tag = f"{j:04d}-{path.stem}"
+        raw_of_image: dict = {}  # the raw features of this photo and its views, shared by the methods
         for m in methods:
             extractor, enhancer = built[m.name]
             raw_key = m.raw_cache_key()
+            shared = raw_key or m.name  # precomputed features (no raw key) are not shared
 
             def features(name, image):
-                raw = cache.get(raw_key, tag, name, lambda: extractor(image))
+                if (shared, name) not in raw_of_image:
+                    raw_of_image[shared, name] = cache.get(raw_key, tag, name, lambda: extractor(image))
+                raw = raw_of_image[shared, name]
                 return raw if enhancer is None else enhancer.enhance(raw)
             ref = features("ref", img)
             for r, (change, (view, H)) in enumerate(zip(changes, views)):
