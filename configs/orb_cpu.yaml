@@ -18,7 +18,7 @@ identity_fraction: 0.5  # photometric-only pairs, as HPatches' illumination half
 loss_bins: 40           # FastAP histogram bins (the paper: 10)
 boost_weight: 1.0
 dropout: 0.0
-bf16: true              # only where the CPU multiplies bf16 natively (AMX / AVX512-BF16); false elsewhere
+bf16: auto              # bf16 autocast where the CPU multiplies bf16 natively (AMX / AVX512-BF16), fp32 elsewhere
 checkpoint_every: 20
 resample: true          # new random views every epoch
 val_sequences: 64

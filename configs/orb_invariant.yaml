@@ -26,7 +26,7 @@ clean_reference: true
 loss_bins: 40
 boost_weight: 1.0
 dropout: 0.0
-bf16: false             # true only where the CPU multiplies bf16 natively (AMX / AVX512-BF16)
+bf16: auto              # bf16 autocast where the CPU multiplies bf16 natively (AMX / AVX512-BF16), fp32 elsewhere
 checkpoint_every: 10
 snapshot_every: 50
 resample: true

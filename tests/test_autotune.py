@@ -39,10 +39,13 @@ def test_no_native_bf16_means_fp32_without_measuring(home, monkeypatch):
     assert not (home / "dtype.json").exists()
 
 
-def test_real_measurement_returns_both_dtypes():
+def test_real_measurement_times_the_network_it_is_given():
+    """The timer runs the forward it claims to: 40x the keypoints takes clearly longer, in both dtypes."""
     model = Enhancer("sift", weights=None, device="cpu", dtype="fp32").model
-    t = autotune.time_forward(model, "bf16", 50, repeats=1), autotune.time_forward(model, "fp32", 50, repeats=1)
-    assert all(v > 0 for v in t)
+    for dtype in ("fp32", "bf16"):
+        small = min(autotune.time_forward(model, dtype, 50, repeats=1) for _ in range(3))
+        large = min(autotune.time_forward(model, dtype, 2000, repeats=1) for _ in range(3))
+        assert large > 3 * small, (dtype, small, large)
 
 
 def test_explicit_dtype_is_kept(home, monkeypatch):
@@ -50,4 +53,3 @@ def test_explicit_dtype_is_kept(home, monkeypatch):
     assert Enhancer("orb", weights=None, device="cpu", dtype="bf16").dtype == "bf16"
     with pytest.raises(ValueError, match="dtype must be"):
         Enhancer("orb", weights=None, device="cpu", dtype="fp16")
-    assert torch.get_num_threads() >= 1

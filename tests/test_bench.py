@@ -1,9 +1,10 @@
 import json
 
+import pytest
 import torch
 
 from descpp.api import Enhancer
-from descpp.bench import time_in_turns
+from descpp.bench import paired_ratio, time_in_turns
 from descpp.cli import main
 
 
@@ -29,8 +30,10 @@ def test_bench_json_schema(tmp_path, capsys):
     assert {p["dtype"] for p in res["pipeline"]} == {Enhancer("orb", weights=None).dtype}
     assert (tmp_path / "b.png").stat().st_size > 1000
     assert "| mamba-afts | fp32 |" in (tmp_path / "b.md").read_text()
-    aft = {(r["dtype"], r["n"]): r["ratio_to_aft"] for r in rows if r["block"] == "aft"}
-    assert set(aft.values()) == {1.0}  # a paired ratio of the reference with itself
+    by_key = {(r["block"], r["dtype"], r["n"]): r for r in rows}
+    for r in rows:  # every block's ratio is to the AFT block of the same dtype and size
+        assert r["ratio_to_aft"] > 0
+        assert by_key[("aft", r["dtype"], r["n"])]["ratio_to_aft"] == 1.0
 
 
 def test_blocks_are_timed_in_turns_with_a_rotating_order():
@@ -45,12 +48,30 @@ def test_blocks_are_timed_in_turns_with_a_rotating_order():
     assert all(t >= 0 for v in times.values() for t in v)
 
 
-def test_train_throughput_reports_pairs_per_second():
+def test_a_slower_call_has_a_ratio_above_one():
+    """Timed in turns against a reference, a call doing twice the work measures about 2x."""
+    import time
+
+    def sleeper(s):
+        return lambda: time.sleep(s)
+
+    times = time_in_turns({"ref": sleeper(0.004), "slow": sleeper(0.008), "same": sleeper(0.004)},
+                          torch.device("cpu"), repeats=5, warmup=1)
+    assert 1.5 < paired_ratio(times["slow"], times["ref"]) < 2.5
+    assert 0.7 < paired_ratio(times["same"], times["ref"]) < 1.4
+    assert paired_ratio([2.0, 9.0, 4.0], [1.0, 3.0, 4.0]) == 2.0  # the median of the per-turn ratios
+    with pytest.raises(ValueError, match="equal"):
+        paired_ratio([1.0], [1.0, 2.0])
+
+
+def test_train_throughput_scales_with_the_batch():
+    """A step of 4 pairs does 4 pairs' work: about twice the time of a step of 2, the same pairs/s."""
     from descpp.train.throughput import train_throughput
 
-    for preset in ("orb", "sift"):
-        r = train_throughput(preset, n=64, batch=2, repeats=1)
-        assert r["pairs_per_s"] > 0 and r["step_s"] > 0 and r["batch"] == 2
+    small = train_throughput("orb", n=64, batch=2, repeats=3)
+    large = train_throughput("orb", n=64, batch=4, repeats=3)
+    assert small["pairs_per_s"] == pytest.approx(2 / small["step_s"])
+    assert 1.3 < large["step_s"] / small["step_s"] < 3.0
 
 
 def test_synthetic_views_have_their_correspondences():

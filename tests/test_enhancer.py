@@ -93,12 +93,25 @@ def test_float_output_is_unit_norm_and_same_dtype():
     (lambda f: f.update(keypoints=f["keypoints"][:, :1]), ValueError, r"\(N, 2\)"),
     (lambda f: f.update(image_size=(0, 10)), ValueError, "image_size"),
     (lambda f: f.pop("image_size"), ValueError, "image_size"),
+    (lambda f: f["keypoints"].__setitem__((3, 0), float(f["image_size"][0]) + 5), ValueError,
+     "1 of 10 keypoints lie outside"),
+    (lambda f: f["keypoints"].__setitem__((0, 1), -3.0), ValueError, "outside"),
+    (lambda f: f.update(image_size=(f["image_size"][0] / 4, f["image_size"][1] / 4)), ValueError,
+     "is image_size"),
 ])
 def test_bad_inputs_raise_clear_errors(orb_enhancer, change, error, message):
     feats = random_features(10)
     change(feats)
     with pytest.raises(error, match=message):
         orb_enhancer.enhance(feats)
+
+
+def test_keypoints_on_the_border_are_accepted(orb_enhancer):
+    """Both pixel conventions put a border keypoint within half a pixel of the edge: no error."""
+    feats = random_features(4)
+    w, h = (float(v) for v in feats["image_size"])
+    feats["keypoints"] = np.array([[-0.5, -0.5], [w - 0.5, h - 0.5], [w, h], [0.0, h]], np.float32)
+    assert orb_enhancer.enhance(feats)["descriptors"].shape == (4, 32)
 
 
 def test_float_preset_rejects_wrong_width():

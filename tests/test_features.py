@@ -79,6 +79,21 @@ def test_other_extractors_share_the_output_layout(astronaut):
             np.testing.assert_allclose(np.linalg.norm(f["descriptors"], axis=1), 1, atol=1e-2)
 
 
+@pytest.mark.parametrize("name", ["orb", "orb-opencv", "sift-opencv", "sift"])
+def test_empty_and_misshapen_images_raise_clear_errors(name):
+    try:
+        extractor = get_extractor(name)
+    except ImportError:
+        pytest.skip(f"{name} needs an optional dependency")
+    for shape in ((0, 0), (0, 40), (30, 0, 3)):
+        with pytest.raises(ValueError, match="empty image"):
+            extractor(np.zeros(shape, np.uint8))
+    with pytest.raises(ValueError, match="expected a"):
+        extractor(np.zeros((30, 40, 2), np.uint8))
+    one_channel = extractor(np.zeros((64, 64, 1), np.uint8))  # a flat image: no keypoints, no error
+    assert len(one_channel["keypoints"]) == 0
+
+
 def _blobs(centres):
     yy, xx = np.mgrid[0:200, 0:240]
     img = np.full((200, 240), 30.0)
@@ -113,7 +128,7 @@ def test_precomputed_superpoint_features_from_hloc_h5_and_npz(tmp_path, synth_hp
     from descpp.features.external import PrecomputedFeatures, load_features
 
     rng = np.random.default_rng(0)
-    kp = rng.random((40, 2)).astype(np.float32) * 300
+    kp = (rng.random((40, 2)) * np.array([320, 240])).astype(np.float32)
     desc = rng.standard_normal((40, 256)).astype(np.float32)
     with h5py.File(tmp_path / "features.h5", "w") as f:
         g = f.create_group("v_astronaut/1.ppm")

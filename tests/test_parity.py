@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from descpp import Enhancer, load_model
-from descpp.api import normalize_keypoints
+from descpp.inputs import normalize_keypoints
 from descpp.zorder import morton_codes
 
 

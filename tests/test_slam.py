@@ -3,7 +3,8 @@ import numpy as np
 import pytest
 
 from descpp.slam.datasets import load_euroc, load_kitti, read_tum, write_tum
-from descpp.slam.synth import render, scene_quads, synthesize_stereo, trajectory
+from descpp.render import render
+from descpp.slam.synth import scene_quads, synthesize_stereo, trajectory
 from descpp.slam.trajectory import ate_rmse, umeyama
 from descpp.slam.vocabulary import build_vocabulary, load_text, save_text
 

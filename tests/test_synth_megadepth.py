@@ -27,7 +27,11 @@ def test_every_pixel_has_depth_and_views_overlap(scenes):
 
 def test_pairs_load_and_their_depth_warps_find_correspondences(scenes):
     ds = MegaDepthPairs(scenes, extractor="orb", crop=128, max_keypoints=200, pairs_per_scene=2)
-    assert len(ds) >= 1
+    eligible = []  # view pairs overlapping by at least 10 %, per scene: each contributes min(2, that)
+    for info in sorted((scenes / "scene_info").glob("*.npz")):
+        ov = np.load(info)["overlap_matrix"]
+        eligible.append(int((np.triu(ov, 1) >= 0.1).sum()))
+    assert len(ds) == sum(min(2, e) for e in eligible) > 0
     found = 0
     for i in range(len(ds)):
         pair = ds.get(i)

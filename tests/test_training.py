@@ -216,4 +216,19 @@ def test_invariance_campaign_config_parses():
 
     cfg = TrainConfig.from_yaml(Path(__file__).resolve().parents[1] / "configs" / "orb_invariant.yaml")
     assert (cfg.warp, cfg.max_rotation_deg, cfg.max_zoom, cfg.max_tilt_deg) == ("orbit", 180, 2.0, 70)
-    assert cfg.clean_reference is True and cfg.init == "default" and cfg.bf16 is False
+    assert cfg.clean_reference is True and cfg.init == "default" and cfg.bf16 == "auto"
+
+
+def test_bf16_auto_autocasts_only_where_the_cpu_multiplies_bf16(monkeypatch):
+    import torch
+
+    from descpp import autotune
+
+    cpu, cuda = torch.device("cpu"), torch.device("cuda")
+    monkeypatch.setattr(autotune, "native_bf16", lambda: False)
+    assert not TrainConfig(bf16="auto").autocast_bf16(cpu) and TrainConfig(bf16="auto").autocast_bf16(cuda)
+    assert TrainConfig(bf16=True).autocast_bf16(cpu) and not TrainConfig(bf16=False).autocast_bf16(cuda)
+    monkeypatch.setattr(autotune, "native_bf16", lambda: True)
+    assert TrainConfig(bf16="auto").autocast_bf16(cpu)
+    with pytest.raises(ValueError, match="bf16 must be"):
+        TrainConfig(bf16="yes")

@@ -39,15 +39,23 @@ def test_pickled_objects_are_refused(tmp_path):
         load_model("orb", weights=tmp_path / "evil.pt")
 
 
-def test_shipped_weights_load_by_name():
+@pytest.mark.parametrize("preset", ["orb", "sift"])
+def test_shipped_weights_load_by_name(preset):
+    """The package ships ORB and SIFT weights; "default" loads exactly the stored tensors."""
+    from safetensors.torch import load_file
+
     from descpp import Enhancer
     from descpp.weights import default_weights_path
 
-    for preset in ("orb", "sift"):
-        if default_weights_path(preset) is None:
-            continue
-        m = load_model(preset, weights="default")
-        assert m.config.preset == preset and not m.training
-        enh = Enhancer(preset, device="cpu")
-        assert enh.trained
-        torch.testing.assert_close(enh.model.final_proj.weight, m.final_proj.weight)
+    path = default_weights_path(preset)
+    assert path is not None and path.is_file(), f"no shipped {preset} weights in the package"
+    stored = load_file(path)
+    m = load_model(preset, weights="default")
+    assert m.config.preset == preset and not m.training
+    state = m.state_dict()
+    for key in ("final_proj.weight", "final_proj.bias"):
+        torch.testing.assert_close(state[key], stored[key], rtol=0, atol=0)
+    assert not torch.equal(load_model(preset, weights=None).final_proj.weight, m.final_proj.weight)
+    enh = Enhancer(preset, device="cpu")
+    assert enh.trained
+    torch.testing.assert_close(enh.model.final_proj.weight, stored["final_proj.weight"], rtol=0, atol=0)

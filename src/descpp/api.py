@@ -10,12 +10,13 @@ import numpy as np
 import torch
 
 from .autotune import choose_dtype
-from .binary import pack_bits, unpack_bits
+from .binary import pack_bits
 from .config import ModelConfig
+from .inputs import as_numpy, prepare_inputs
 from .model import DescPP
 from .model.compiled import compile_model
 from .weights import CheckpointError, default_weights_path, load_state, read_weights, resolve_config
-from .zorder import inverse_permutation, zorder_permutation
+from .zorder import inverse_permutation
 
 _RUNTIME_OPTIONS = {"scan_backend", "dropout"}
 
@@ -25,7 +26,7 @@ def load_model(preset: str, weights: str | Path | None = None, **overrides) -> D
 
     Args:
         preset: ``orb``, ``sift``, ``superpoint`` or ``alike``.
-        weights: None (random initialisation), ``"default"`` (the weights shipped for the preset),
+        weights: None (untrained: the network starts as the identity, raw descriptors out), ``"default"`` (the weights shipped for the preset),
             or a path to one of our ``.safetensors`` files or an authors' ``.pt`` state dict.
         overrides: config fields, e.g. ``block="aft"`` or ``scan_backend="torch"``.
     Returns the module in eval mode; its ``forward(descriptors, keypoints)`` takes network-ready
@@ -52,13 +53,6 @@ def _merge_stored(stored: ModelConfig, preset: str, overrides: dict, path) -> Mo
         raise CheckpointError(f"{path} was trained with {clash} (stored, requested)")
     runtime = {k: v for k, v in overrides.items() if k in _RUNTIME_OPTIONS}
     return stored.replace(**runtime) if runtime else stored
-
-
-def normalize_keypoints(xy: np.ndarray, image_size) -> np.ndarray:
-    """SuperGlue-style ``(p - c) / (0.7 * max(W, H))`` with ``c = (W/2, H/2)``, in float32."""
-    w, h = float(image_size[0]), float(image_size[1])
-    xy = np.asarray(xy, dtype=np.float32)
-    return (xy - np.array([w / 2, h / 2], np.float32)) / np.float32(0.7 * max(w, h))
 
 
 class Enhancer:
@@ -90,7 +84,7 @@ class Enhancer:
                  device: str | torch.device | None = None, dtype: str = "auto", compile: bool = False,
                  **overrides):
         if str(weights) == "default" and default_weights_path(preset) is None:
-            warnings.warn(f"no shipped weights for {preset!r}: the Enhancer is UNTRAINED", stacklevel=2)
+            warnings.warn(f"no shipped weights for {preset!r}: the Enhancer is untrained and returns the raw descriptors", stacklevel=2)
             weights = None
         self.trained = weights is not None
         self.device = torch.device(device) if device is not None else torch.device(
@@ -143,10 +137,9 @@ class Enhancer:
 
         On CUDA (or with ``batch=True``) the images are padded at the end to the largest N and
         masked (AFT/attention ignore the padding; the causal Mamba scan never sees it), so each
-        result equals its own :meth:`enhance` up to float rounding. On CPU one call per image is
-        as fast (two ORB images of ~1000 keypoints, Sapphire Rapids, descpp 0.2: 2 threads fp32
-        75-81 ms as two calls vs 75-77 ms batched, bf16 49-51 vs 44-59 ms over three runs; 1 thread
-        fp32 133 vs 139 ms, bf16 78 vs 88 ms), so ``batch=None`` batches on CUDA only.
+        result equals its own :meth:`enhance` up to float rounding. On CPU one call per image
+        measured as fast as the padded batch (docs/runtime.md), so ``batch=None`` batches on CUDA
+        only.
         """
         if batch is None:
             batch = self.device.type == "cuda"
@@ -169,7 +162,7 @@ class Enhancer:
         if self.config.binary:
             enhanced = pack_bits(out)
         else:
-            enhanced = out.astype(_as_numpy(raw, "descriptors").dtype, copy=False)
+            enhanced = out.astype(as_numpy(raw, "descriptors").dtype, copy=False)
         result = dict(features)
         result["descriptors_raw"] = raw
         result["descriptors"] = torch.from_numpy(enhanced).to(raw.device) \
@@ -177,72 +170,3 @@ class Enhancer:
         return result
 
     __call__ = enhance
-
-
-def prepare_inputs(config: ModelConfig, features: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Validate raw features and make the network inputs.
-
-    Returns ``desc`` (N, D) float32 (±1 for binary presets), ``geo`` (N, G) float32 normalised
-    geometry, both in Z-order, and ``perm`` (N,) int64 with ``sorted = original[perm]``.
-    """
-    for key in ("keypoints", "descriptors", "image_size"):
-        if key not in features:
-            raise ValueError(f"features[{key!r}] is missing")
-    xy = _as_numpy(features["keypoints"], "keypoints").astype(np.float32)
-    if xy.ndim != 2 or xy.shape[1] != 2:
-        raise ValueError(f"keypoints must be (N, 2), got shape {xy.shape}")
-    n = xy.shape[0]
-    size = np.asarray(_as_numpy(features["image_size"], "image_size"), dtype=np.float64).reshape(-1)
-    if size.shape != (2,) or not (size > 0).all():
-        raise ValueError(f"image_size must be (W, H) > 0, got {size.tolist()}")
-    desc = _network_descriptors(config, _as_numpy(features["descriptors"], "descriptors"), n)
-    xy = xy + np.float32(config.pixel_offset)
-    geo = np.concatenate([normalize_keypoints(xy, size).reshape(n, 2),
-                          *(c[:, None] for c in _geometry_columns(config, features, n))], axis=1)
-    perm = zorder_permutation(xy)
-    return desc[perm], geo[perm], perm
-
-
-_COLUMN_KEYS = {"scale": "scales", "orientation": "oris", "score": "keypoint_scores"}
-
-
-def _geometry_columns(config: ModelConfig, features: Mapping[str, Any], n: int) -> list[np.ndarray]:
-    cols = []
-    for col in config.geometry[2:]:
-        key = _COLUMN_KEYS[col]
-        if key not in features:
-            raise ValueError(f"preset {config.preset!r} needs features[{key!r}] ({col})")
-        v = _as_numpy(features[key], key).astype(np.float32).reshape(-1)
-        if v.shape[0] != n:
-            raise ValueError(f"features[{key!r}] has {v.shape[0]} rows, keypoints have {n}")
-        cols.append(v)
-    return cols
-
-
-def _network_descriptors(config: ModelConfig, desc: np.ndarray, n: int) -> np.ndarray:
-    if desc.ndim != 2 or desc.shape[0] != n:
-        raise ValueError(f"descriptors must be (N={n}, width), got shape {desc.shape}")
-    if config.binary:
-        if desc.dtype != np.uint8:
-            raise TypeError(f"preset {config.preset!r} takes packed uint8 descriptors, got {desc.dtype}")
-        if desc.shape[1] != config.descriptor_bytes:
-            raise ValueError(f"preset {config.preset!r} takes {config.descriptor_bytes} bytes per "
-                             f"descriptor, got {desc.shape[1]}")
-        return unpack_bits(desc)
-    if not np.issubdtype(desc.dtype, np.floating):
-        raise TypeError(f"preset {config.preset!r} takes float descriptors, got {desc.dtype}")
-    if desc.shape[1] != config.descriptor_dim:
-        raise ValueError(f"preset {config.preset!r} takes {config.descriptor_dim}-d descriptors, "
-                         f"got {desc.shape[1]}")
-    return desc.astype(np.float32)
-
-
-def _as_numpy(x: Any, name: str) -> np.ndarray:
-    if isinstance(x, torch.Tensor):
-        x = x.detach().cpu().numpy()
-    arr = np.asarray(x)
-    if arr.dtype == object:
-        raise TypeError(f"features[{name!r}] is not a numeric array")
-    if np.issubdtype(arr.dtype, np.floating) and not np.isfinite(arr).all():
-        raise ValueError(f"features[{name!r}] contains NaN or inf")
-    return arr

@@ -38,7 +38,7 @@ def cpu_model() -> str:
 
 
 def cache_key(preset: str) -> str:
-    from . import __version__  # a release with other kernels measures afresh
+    from .version import __version__  # a release with other kernels measures afresh
 
     return (f"{cpu_model()} | torch {torch.__version__} | descpp {__version__} | {preset} | "
             f"{torch.get_num_threads()} threads")

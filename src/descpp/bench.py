@@ -57,6 +57,14 @@ def time_in_turns(calls: dict, device, repeats: int, warmup: int) -> dict[str, l
     return times
 
 
+def paired_ratio(times: list[float], reference: list[float]) -> float:
+    """Median over repeats of ``times[i] / reference[i]``: both were timed in the same turn i, so a
+    drift of the machine's speed between turns cancels out of each ratio."""
+    if len(times) != len(reference) or not times:
+        raise ValueError(f"paired timings need equal, non-zero lengths, got {len(times)} and {len(reference)}")
+    return statistics.median(a / b for a, b in zip(times, reference))
+
+
 def time_call(fn, device, repeats: int, warmup: int) -> list[float]:
     """The ms of ``repeats`` calls of ``fn`` after ``warmup`` untimed ones."""
     return time_in_turns({"call": fn}, device, repeats, warmup)["call"]
@@ -138,7 +146,7 @@ def run_benchmark(preset: str = "orb", blocks=BLOCKS, sizes=(500, 1000, 2000, 40
                 "block": block, "preset": preset, "dtype": dtype, "n": n,
                 "median_ms": statistics.median(t), "min_ms": min(t),
                 "iqr_ms": float(np.subtract(*np.percentile(t, [75, 25]))),
-                "ratio_to_aft": statistics.median([a / b for a, b in zip(t, ref)]) if ref else None,
+                "ratio_to_aft": paired_ratio(t, ref) if ref else None,
                 "params": sum(p.numel() for p in models[block].parameters()),
                 "matmul_gflop": matmul_flops(models[block], n) / 1e9,
                 "peak_memory_mb": _peak_memory_mb(fwds[block], device),
@@ -235,52 +243,3 @@ def plot(res: dict, out):
     fig.tight_layout()
     fig.savefig(out, dpi=120)
     plt.close(fig)
-
-
-def register(sub):
-    p = sub.add_parser("bench", help="runtime table: blocks x N x dtype")
-    p.add_argument("--preset", default="orb")
-    p.add_argument("--block", action="append", choices=BLOCKS, help="repeatable; default all four")
-    p.add_argument("--sizes", default="500,1000,2000,4000,8000")
-    p.add_argument("--dtype", action="append", choices=("fp32", "bf16"), help="repeatable; default fp32")
-    p.add_argument("--repeats", type=int, default=10)
-    p.add_argument("--warmup", type=int, default=3)
-    p.add_argument("--device", default=None)
-    p.add_argument("--no-pipeline", action="store_true")
-    p.add_argument("--compile", action="store_true",
-                   help="time the networks through torch.compile (compilation happens in the warm-up)")
-    p.add_argument("--train", action="store_true",
-                   help="training-step throughput (pairs/s) of the ORB and SIFT presets instead")
-    p.add_argument("--train-n", type=int, default=1024, help="keypoints per view for --train")
-    p.add_argument("--json", default=None, help="write results JSON ('-' for stdout)")
-    p.add_argument("--markdown", default=None)
-    p.add_argument("--plot", default=None)
-    p.set_defaults(func=run)
-
-
-def run(args) -> int:
-    if args.train:
-        return run_train(args)
-    blocks = tuple(args.block or BLOCKS)
-    if "aft" not in blocks:
-        blocks = blocks + ("aft",)  # ratios are measured against the AFT-only block
-    sizes = tuple(int(s) for s in args.sizes.split(",") if s)
-    res = run_benchmark(args.preset, blocks, sizes, tuple(args.dtype or ("fp32",)), args.repeats,
-                        args.warmup, args.device, () if args.no_pipeline else (1000, 2000), compile=args.compile)
-    table = markdown_table(res)
-    from .cli import emit_results
-
-    emit_results(res, table, args.json, args.markdown, plot, args.plot)
-    return 0
-
-
-def run_train(args) -> int:
-    from .cli import emit_results
-    from .train.throughput import markdown, train_throughput
-
-    device = torch.device(args.device or ("cuda" if torch.cuda.is_available() else "cpu"))
-    rows = [train_throughput(preset, args.train_n, dt, repeats=max(1, args.repeats // 3), device=device)
-            for preset in ("orb", "sift") for dt in (args.dtype or ("fp32",))]
-    res = {"device": device_description(device), "train": rows}
-    emit_results(res, f"Device: {res['device']}\n\n" + markdown(rows), args.json, args.markdown)
-    return 0

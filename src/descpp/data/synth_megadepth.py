@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..slam.synth import Quad, render
+from ..render import Quad, render
 from .augment import photometric
 from .images import list_images, read_image
 

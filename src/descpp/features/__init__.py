@@ -4,7 +4,7 @@ Every extractor returns ``keypoints`` (N, 2) float32 in the OpenCV pixel convent
 top-left pixel at (0, 0)), ``descriptors``, ``image_size`` (W, H), ``scales``, ``oris`` (radians),
 ``keypoint_scores`` and, for ORB, ``octaves``.
 """
-from .base import EXTRACTORS, extract, get_extractor
+from .registry import EXTRACTORS, extract, get_extractor
 from .opencv import features_from_cv2, features_to_cv2
 
 __all__ = ["EXTRACTORS", "extract", "features_from_cv2", "features_to_cv2", "get_extractor"]

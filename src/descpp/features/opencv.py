@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 
-from .base import to_gray
+from .image import to_gray
 
 ORB_PATCH = 31.0  # cv2.KeyPoint.size of an ORB keypoint at octave 0
 

@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 
-from .base import to_gray
+from .image import to_gray
 from .opencv import features_from_cv2
 
 EDGE_THRESHOLD = 19

@@ -5,7 +5,7 @@ import warnings
 
 import numpy as np
 
-from .base import to_gray
+from .image import to_gray
 
 COLMAP_TO_OPENCV = -0.5  # COLMAP puts the top-left pixel centre at (0.5, 0.5)
 

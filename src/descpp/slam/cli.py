@@ -1,8 +1,8 @@
-"""``descpp data synth-stereo`` and ``descpp slam eval``."""
+"""``descpp data synth-stereo``, ``descpp slam eval | orbslam2`` and ``descpp vocab build``."""
 from __future__ import annotations
 
 
-def register(sub):
+def register_data(sub):
     from .synth import SCENES
 
     p = sub.add_parser("synth-stereo", help="render a rectified stereo sequence with exact ground truth")
@@ -34,7 +34,7 @@ def run_synth(args) -> int:
     return 0
 
 
-def register_eval(sub):
+def register(sub):
     s = sub.add_parser("slam", help="stereo VO evaluation")
     ssub = s.add_subparsers(dest="slam_command", required=True)
     e = ssub.add_parser("eval", help="ATE RMSE and TMP of raw vs enhanced ORB in the stereo VO")
@@ -112,4 +112,53 @@ def run_orbslam2(args) -> int:
     print(summary_table(res))
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=2))
+    return 0
+
+
+def register_vocab(sub):
+    p = sub.add_parser("vocab", help="ORB vocabularies (DBoW2 text format)")
+    vsub = p.add_subparsers(dest="vocab_command", required=True)
+    b = vsub.add_parser("build", help="hierarchical k-medians + TF-IDF over a folder of images")
+    b.add_argument("--images", required=True)
+    b.add_argument("--method", default="orb", help="orb | orb-opencv | orb+descpp[:WEIGHTS]")
+    b.add_argument("--k", type=int, default=10)
+    b.add_argument("--L", type=int, default=6)
+    b.add_argument("--n-features", type=int, default=1000)
+    b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--max-images", type=int, default=None, help="a seeded random subset of the folder")
+    b.add_argument("--out", required=True)
+    b.set_defaults(func=run_vocab_build)
+
+
+def run_vocab_build(args) -> int:
+    from tqdm import tqdm
+
+    from ..data.images import list_images, read_image
+    from ..methods import parse_method
+    from .vocabulary import build_vocabulary, save_text
+
+    method = parse_method(args.method, args.n_features)
+    if method.preset != "orb":
+        raise ValueError("vocabularies are built for binary ORB descriptors")
+    import time
+
+    import numpy as np
+
+    extractor, enhancer = method.build()
+    paths = list_images(args.images)
+    if args.max_images is not None and args.max_images < len(paths):
+        pick = np.random.default_rng(args.seed).choice(len(paths), args.max_images, replace=False)
+        paths = [paths[i] for i in sorted(pick)]
+    t0 = time.perf_counter()
+    descs = []
+    for path in tqdm(paths, desc="features"):
+        f = extractor(read_image(path))
+        descs.append((enhancer.enhance(f) if enhancer else f)["descriptors"])
+    t1 = time.perf_counter()
+    voc = build_vocabulary(descs, args.k, args.L, args.seed)
+    save_text(voc, args.out)
+    t2 = time.perf_counter()
+    print(f"wrote {args.out}: k {args.k}, L {args.L}, {voc.n_words} words, {len(voc.parents) - 1} nodes from "
+          f"{len(descs)} images ({sum(len(d) for d in descs)} descriptors, {args.method}); "
+          f"features {t1 - t0:.0f} s, clustering {t2 - t1:.0f} s")
     return 0

@@ -1,5 +1,8 @@
 """A stereo visual odometry front end in ORB-SLAM2's image (Tracking + a sliding local map).
 
+This module tracks and maps; stereo matching is in :mod:`.stereo`, pose optimisation and bundle
+adjustment in :mod:`.optimize`.
+
 Per frame: ORB (ORB-SLAM2-style) on left and right, optionally enhanced by Desc++; stereo matching
 along rows by Hamming distance with sub-pixel SAD refinement; a constant-velocity prediction;
 map points of the local map searched by projection (Hamming TH_HIGH 100 / TH_LOW 50, ratio 0.9);
@@ -14,14 +17,12 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import least_squares
-from scipy.sparse import lil_matrix
 
 from ..features.orbslam import ORBSlamExtractor
-from ..matching import hamming_distances, match
-from .geometry import project_stereo, se3_from_vec, vec_from_se3
-
-CHI2_MONO, CHI2_STEREO = 5.991, 7.815
+from ..matching import match
+from .geometry import project_stereo
+from .optimize import CHI2_STEREO, bundle_adjust, optimize_pose
+from .stereo import stereo_match
 
 
 @dataclass
@@ -86,52 +87,9 @@ class StereoVO:
         if self.enhancer is not None:
             fl, fr = self.enhancer.enhance_many([fl, fr])  # one padded forward where that is faster
         t2 = time.perf_counter()
-        ur = self.stereo_match(fl, fr, left, right)
+        ur = stereo_match(fl, fr, left, right, self.K[0, 0], (self.cfg.th_high + self.cfg.th_low) / 2)
         times.update(extract=t1 - t0, enhance=t2 - t1, stereo=time.perf_counter() - t2)
         return fl, ur
-
-    def stereo_match(self, fl, fr, left, right) -> np.ndarray:
-        """Right-image x of every left keypoint (nan when unmatched), ORB-SLAM's ComputeStereoMatches."""
-        kl, kr = fl["keypoints"], fr["keypoints"]
-        ur = np.full(len(kl), np.nan)
-        if len(kl) == 0 or len(kr) == 0:
-            return ur
-        dist = hamming_distances(fl["descriptors"], fr["descriptors"]).astype(np.float64)
-        band = 2.0 * fl["scales"][:, None]
-        dx = kl[:, 0:1] - kr[None, :, 0]
-        max_disp = self.K[0, 0]  # disparity of a point one baseline away
-        ok = (np.abs(kl[:, 1:2] - kr[None, :, 1]) <= band) & (dx >= 0) & (dx <= max_disp) & \
-            (np.abs(fl["octaves"][:, None] - fr["octaves"][None]) <= 1)
-        dist[~ok] = np.inf
-        j = dist.argmin(1)
-        best = dist[np.arange(len(kl)), j]
-        thr = (self.cfg.th_high + self.cfg.th_low) / 2
-        for i in np.nonzero(best < thr)[0]:
-            ur[i] = self._refine(left, right, kl[i], kr[j[i], 0])
-        return ur
-
-    @staticmethod
-    def _refine(left, right, pl, xr, w: int = 5, search: int = 5) -> float:
-        x, y = int(round(pl[0])), int(round(pl[1]))
-        xr0 = int(round(xr))
-        h, wid = left.shape
-        if y - w < 0 or y + w >= h or x - w < 0 or x + w >= wid or xr0 - w - search < 0 or xr0 + w + search >= wid:
-            return np.nan
-        patch = left[y - w:y + w + 1, x - w:x + w + 1].astype(np.float32)
-        patch = patch - patch[w, w]
-        sads = []
-        for d in range(-search, search + 1):
-            c = right[y - w:y + w + 1, xr0 + d - w:xr0 + d + w + 1].astype(np.float32)
-            sads.append(np.abs(patch - (c - c[w, w])).sum())
-        k = int(np.argmin(sads))
-        if k == 0 or k == 2 * search:
-            return np.nan
-        s0, s1, s2 = sads[k - 1], sads[k], sads[k + 1]
-        denom = 2 * (s0 + s2 - 2 * s1)
-        delta = (s0 - s2) / denom if denom > 0 else 0.0
-        if abs(delta) > 1:
-            return np.nan
-        return xr0 + (k - search) + delta
 
     # -- tracking -------------------------------------------------------------------------------
     def _local_point_ids(self) -> list[int]:
@@ -176,30 +134,15 @@ class StereoVO:
         return [(pid, k) for k, (_, pid) in taken.items()]
 
     def optimize_pose(self, T_cw, matches, feats, ur):
-        """Motion-only BA, 4 rounds with outlier rejection; returns pose and inlier matches."""
+        """Motion-only BA of the frame against its matches (point id, keypoint index); returns the
+        pose and the inlier matches."""
         if len(matches) < 3:
             return T_cw, []
         X = np.stack([self.points[p].xyz for p, _ in matches])
         k = np.array([i for _, i in matches])
         obs = np.c_[feats["keypoints"][k], ur[k]]
-        stereo = np.isfinite(obs[:, 2])
-        inv_sigma = 1.0 / feats["scales"][k]
-        inlier = np.ones(len(matches), bool)
-        x = vec_from_se3(T_cw)
-        for _ in range(4):
-            def residual(v, sel=inlier):
-                p, _ = project_stereo(se3_from_vec(v), X[sel], self.K, self.b)
-                r = (p - np.nan_to_num(obs[sel])) * inv_sigma[sel, None]
-                r[~stereo[sel], 2] = 0.0
-                return np.nan_to_num(r.ravel(), nan=1e3, posinf=1e3, neginf=-1e3)
-            if inlier.sum() < 3:
-                break
-            x = least_squares(residual, x, loss="huber", f_scale=np.sqrt(CHI2_STEREO), max_nfev=20).x
-            p, z = project_stereo(se3_from_vec(x), X, self.K, self.b)
-            e = ((p - np.nan_to_num(obs)) * inv_sigma[:, None]) ** 2
-            chi2 = np.where(stereo, e.sum(1), e[:, :2].sum(1))
-            inlier = (chi2 < np.where(stereo, CHI2_STEREO, CHI2_MONO)) & (z > 0)
-        return se3_from_vec(x), [m for m, ok in zip(matches, inlier) if ok]
+        T, inlier = optimize_pose(T_cw, X, obs, 1.0 / feats["scales"][k], self.K, self.b)
+        return T, [m for m, ok in zip(matches, inlier) if ok]
 
     def relocalise(self, feats, ur):
         import cv2
@@ -251,7 +194,8 @@ class StereoVO:
         self.frames_since_kf = 0
 
     def local_bundle_adjustment(self):
-        """Poses of the window's keyframes (the oldest fixed) and their points, sparse LM + Huber."""
+        """Poses of the window's keyframes (the oldest fixed) and their points; then the points
+        whose error stays large in any window keyframe are culled."""
         kfs = self.keyframes[-self.cfg.window:]
         if len(kfs) < 2:
             return
@@ -261,52 +205,16 @@ class StereoVO:
                for pid, u, v, urr, s in kf.obs if pid in col]
         if len(obs) < 10:
             return
-        ki = np.array([o[0] for o in obs])
-        pi = np.array([o[1] for o in obs])
-        meas = np.array([o[2:5] for o in obs], np.float64)
-        stereo = np.isfinite(meas[:, 2])
-        inv_s = 1.0 / np.array([o[5] for o in obs])
-        n_pose = len(kfs) - 1
-        x0 = np.r_[np.concatenate([vec_from_se3(kf.T_cw) for kf in kfs[1:]]) if n_pose else [],
-                   np.concatenate([self.points[p].xyz for p in pids])]
-        fixed = kfs[0].T_cw
-
-        def unpack(x):
-            poses = [fixed] + [se3_from_vec(x[6 * i:6 * i + 6]) for i in range(n_pose)]
-            return poses, x[6 * n_pose:].reshape(-1, 3)
-
-        def residual(x):
-            poses, X = unpack(x)
-            r = np.zeros((len(obs), 3))
-            for k, T in enumerate(poses):
-                sel = ki == k
-                if sel.any():
-                    p, _ = project_stereo(T, X[pi[sel]], self.K, self.b)
-                    r[sel] = p - np.nan_to_num(meas[sel])
-            r[~stereo, 2] = 0.0
-            return np.nan_to_num((r * inv_s[:, None]).ravel(), nan=1e3, posinf=1e3, neginf=-1e3)
-
-        sparsity = lil_matrix((3 * len(obs), len(x0)), dtype=np.uint8)
-        rows = np.arange(len(obs))
-        for c in range(3):
-            for j in range(3):
-                sparsity[3 * rows + c, 6 * n_pose + 3 * pi + j] = 1
-            for k in range(1, n_pose + 1):
-                sel = rows[ki == k]
-                for j in range(6):
-                    sparsity[3 * sel + c, 6 * (k - 1) + j] = 1
-        sol = least_squares(residual, x0, jac_sparsity=sparsity, loss="huber", f_scale=np.sqrt(CHI2_STEREO),
-                            max_nfev=15, x_scale="jac", method="trf")
-        poses, X = unpack(sol.x)
+        poses, X, chi2 = bundle_adjust(
+            [kf.T_cw for kf in kfs], np.stack([self.points[p].xyz for p in pids]),
+            np.array([o[0] for o in obs]), np.array([o[1] for o in obs]),
+            np.array([o[2:5] for o in obs], np.float64), 1.0 / np.array([o[5] for o in obs]), self.K, self.b)
         for kf, T in zip(kfs[1:], poses[1:]):
             kf.T_cw = T
         for p, xyz in zip(pids, X):
             self.points[p].xyz = xyz
-        # Cull points whose error stays large in any window keyframe.
-        err = (sol.fun.reshape(-1, 3) ** 2)
-        chi2 = np.where(stereo, err.sum(1), err[:, :2].sum(1))
         for i in np.nonzero(chi2 > 4 * CHI2_STEREO)[0]:
-            self.points.pop(pids[pi[i]], None)
+            self.points.pop(pids[obs[i][1]], None)
 
     # -- one frame ------------------------------------------------------------------------------
     def track(self, index: int, left: np.ndarray, right: np.ndarray) -> FrameResult:

@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+from pathlib import Path
 
 from .config import TrainConfig
 
@@ -17,7 +18,7 @@ def register(sub):
     p.add_argument("--json", action="store_true", help="print the last metrics record as JSON")
     for name, f in _FLAGS.items():
         flag = "--" + name.replace("_", "-")
-        if f.type in ("bool", bool):  # --flag / --no-flag: a YAML value can be overridden either way
+        if f.type in ("bool", bool, "bool | str"):  # --flag / --no-flag: a YAML value can be overridden either way
             p.add_argument(flag, dest=name, action=argparse.BooleanOptionalAction, default=None)
         else:
             kind = {"int": int, "float": float}.get(str(f.type).split(" ")[0], str)
@@ -67,4 +68,39 @@ def run_select(args) -> int:
     print(json.dumps(result, indent=2) if args.json else table(result))
     if not args.json:
         print(f"selected: {result['selected'] or 'none beats the identity'}")
+    return 0
+
+
+def register_curves(sub):
+    p = sub.add_parser("curves", help="plot learning curves of training runs side by side")
+    p.add_argument("runs", nargs="+", help="training output folders (NAME=FOLDER to label one)")
+    p.add_argument("--plot", default=None, help="write the PNG here")
+    p.add_argument("--window", type=int, default=25, help="steps per training AP ratio point")
+    p.add_argument("--json", default=None, help="write the curves as JSON ('-' for stdout)")
+    p.set_defaults(func=run_curves)
+
+
+def run_curves(args) -> int:
+    from .curves import SPLITS, curve, plot_curves, read_run
+
+    runs = {}
+    for spec in args.runs:
+        name, _, folder = spec.rpartition("=") if "=" in spec else (Path(spec).name, "", spec)
+        runs[name] = curve(read_run(folder), args.window)
+    if args.plot:
+        plot_curves(runs, args.plot)
+    if args.json == "-":
+        print(json.dumps(runs, indent=2))
+        return 0
+    if args.json:
+        Path(args.json).write_text(json.dumps(runs, indent=2))
+    for name, c in runs.items():
+        best = max(c["validation"], key=lambda p: p["mma5_overall_enh"] or 0, default=None)
+        last = c["ap_ratio"][-1]["ratio"] if c["ap_ratio"] else float("nan")
+        if best is None:
+            print(f"{name}: no validation yet; AP ratio {last:.3f}")
+            continue
+        print(f"{name}: {len(c['validation'])} validations; best at {best['pairs']} pairs: RG@5 "
+              + " / ".join(f"{best[f'rg5_{s}']:+.1f} %" if best[f'rg5_{s}'] is not None else "-" for s in SPLITS)
+              + f" (all / i / v); training AP ratio now {last:.3f}")
     return 0

@@ -36,7 +36,8 @@ class TrainConfig:
     nce_temperature: float = 0.05
     unmatched_weight: float = 0.0   # weight of the term for keypoints without a correspondence
     unmatched_margin: float = 0.3   # similarity (a.b / D for ORB, cosine for float) they must stay below
-    bf16: bool = False
+    bf16: bool | str = "auto"     # bf16 autocast: True, False, or "auto" (on CUDA, and on CPUs that
+                                    # multiply bf16 natively: AMX / AVX512-BF16; elsewhere it is emulated, slower)
     resample: bool = False          # new random views every epoch (re-extracts features)
     motion_blur: bool = False
     identity_fraction: float = 0.0  # homography data: pairs with photometric change only
@@ -65,8 +66,20 @@ class TrainConfig:
             raise ValueError(f"binary_loss must be 'ste' or 'tanh', got {self.binary_loss!r}")
         if float(self.nce_temperature) <= 0:
             raise ValueError(f"nce_temperature must be > 0, got {self.nce_temperature}")
+        if self.bf16 not in (True, False, "auto"):
+            raise ValueError(f"bf16 must be true, false or 'auto', got {self.bf16!r}")
         if not 0.0 <= float(self.identity_fraction) <= 1.0:
             raise ValueError(f"identity_fraction must be in [0, 1], got {self.identity_fraction}")
+
+    def autocast_bf16(self, device) -> bool:
+        """Whether training steps on ``device`` (a torch.device) run under bf16 autocast."""
+        if self.bf16 != "auto":
+            return bool(self.bf16)
+        if device.type == "cuda":
+            return True
+        from ..autotune import native_bf16
+
+        return device.type == "cpu" and native_bf16()
 
     @classmethod
     def from_yaml(cls, path: str | Path, **overrides) -> "TrainConfig":

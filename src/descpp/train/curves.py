@@ -75,36 +75,3 @@ def plot_curves(runs: dict[str, dict], out: str | Path, title: str = "Desc++ lea
     fig.tight_layout()
     fig.savefig(out, dpi=110)
     plt.close(fig)
-
-
-def register(sub):
-    p = sub.add_parser("curves", help="plot learning curves of training runs side by side")
-    p.add_argument("runs", nargs="+", help="training output folders (NAME=FOLDER to label one)")
-    p.add_argument("--plot", default=None, help="write the PNG here")
-    p.add_argument("--window", type=int, default=25, help="steps per training AP ratio point")
-    p.add_argument("--json", default=None, help="write the curves as JSON ('-' for stdout)")
-    p.set_defaults(func=run)
-
-
-def run(args) -> int:
-    runs = {}
-    for spec in args.runs:
-        name, _, folder = spec.rpartition("=") if "=" in spec else (Path(spec).name, "", spec)
-        runs[name] = curve(read_run(folder), args.window)
-    if args.plot:
-        plot_curves(runs, args.plot)
-    if args.json == "-":
-        print(json.dumps(runs, indent=2))
-        return 0
-    if args.json:
-        Path(args.json).write_text(json.dumps(runs, indent=2))
-    for name, c in runs.items():
-        best = max(c["validation"], key=lambda p: p["mma5_overall_enh"] or 0, default=None)
-        last = c["ap_ratio"][-1]["ratio"] if c["ap_ratio"] else float("nan")
-        if best is None:
-            print(f"{name}: no validation yet; AP ratio {last:.3f}")
-            continue
-        print(f"{name}: {len(c['validation'])} validations; best at {best['pairs']} pairs: RG@5 "
-              + " / ".join(f"{best[f'rg5_{s}']:+.1f} %" if best[f'rg5_{s}'] is not None else "-" for s in SPLITS)
-              + f" (all / i / v); training AP ratio now {last:.3f}")
-    return 0

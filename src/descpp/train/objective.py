@@ -6,7 +6,7 @@ from contextlib import nullcontext
 
 import torch
 
-from ..api import prepare_inputs
+from ..inputs import prepare_inputs
 from ..model.descpp import straight_through_sign
 from .loss import booster_terms, make_labels, pair_ap, pair_nce, unmatched_nce
 
@@ -40,7 +40,7 @@ def pair_objective(model, views, cfg, device) -> tuple[torch.Tensor, dict[str, f
     (da, ga), (db, gb), lab_ab, lab_ba = views
     da, ga, db, gb = (x.to(device) for x in (da, ga, db, gb))
     binary = model.config.binary
-    ctx = torch.autocast(device.type, dtype=torch.bfloat16) if cfg.bf16 else nullcontext()
+    ctx = torch.autocast(device.type, dtype=torch.bfloat16) if cfg.autocast_bf16(device) else nullcontext()
     with ctx:
         ea, eb = model(da, ga).float(), model(db, gb).float()
     if binary and cfg.binary_loss == "ste":

@@ -30,12 +30,12 @@ def _with_sift(args) -> bool:
 def run(args) -> int:
     import warnings
 
-    from .data.hpatches import synthesize
-    from .data.images import write_skimage_photos
-    from .eval.hpatches import evaluate
-    from .eval.report import markdown_table, plot_mma
-    from .methods import parse_method
-    from .weights import default_weights_path
+    from ..data.hpatches import synthesize
+    from ..data.images import write_skimage_photos
+    from ..eval.hpatches import evaluate
+    from ..eval.report import markdown_table, plot_mma
+    from ..methods import parse_method
+    from ..weights import default_weights_path
 
     out = Path(args.out)
     root = out / "synth-hpatches"
@@ -61,6 +61,6 @@ def run(args) -> int:
     print(markdown_table(results))
     if untrained:
         print(f"NOTE: no shipped weights for {', '.join(untrained)} in this version: "
-              "those Desc++ rows are UNTRAINED (random initialisation).")
+              "those Desc++ rows run the untrained network, which returns the raw descriptors unchanged.")
     print(f"plot: {out / 'mma.png'}  results: {out / 'results.json'}")
     return 0

@@ -10,28 +10,6 @@ from ..preset_map import EXTRACTOR_PRESET
 Extractor = Callable[[np.ndarray], dict]
 
 
-def to_gray(image: np.ndarray) -> np.ndarray:
-    """(H, W) or (H, W, 3) image, uint8 or float in [0, 1] -> (H, W) uint8."""
-    import cv2
-
-    image = np.asarray(image)
-    if image.ndim == 3:
-        if image.shape[2] == 4:
-            image = image[..., :3]
-        if image.dtype != np.uint8:
-            image = to_uint8(image)
-        image = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
-    if image.ndim != 2:
-        raise ValueError(f"expected a (H, W) or (H, W, 3) image, got shape {image.shape}")
-    return to_uint8(image) if image.dtype != np.uint8 else image
-
-
-def to_uint8(image: np.ndarray) -> np.ndarray:
-    if np.issubdtype(image.dtype, np.floating):
-        return np.clip(np.round(image * 255.0), 0, 255).astype(np.uint8)
-    return np.clip(image, 0, 255).astype(np.uint8)
-
-
 def get_extractor(name: str, **options) -> Extractor:
     """An extractor by name: ``orb`` (ORB-SLAM2), ``orb-opencv``, ``sift`` (pycolmap), ``sift-opencv``."""
     if name == "orb":

@@ -1,4 +1,7 @@
-"""The ``descpp`` command line. Each subcommand lives beside the code it drives."""
+"""The ``descpp`` command line: the parser and ``descpp info``.
+
+Each package's commands live in its ``cli`` module (``eval/cli.py``, ``data/cli.py``, ``slam/cli.py``,
+``train/cli.py``); the top-level ones (demo, match, bench, export, weights) in this package."""
 from __future__ import annotations
 
 import argparse
@@ -9,10 +12,10 @@ import sys
 def _info(args) -> int:
     import torch
 
-    from . import __version__
-    from .config import BLOCKS, PRESETS, get_config
-    from .model import DescPP
-    from .ops.scan import available_backends
+    from ..config import BLOCKS, PRESETS, get_config
+    from ..model import DescPP
+    from ..ops.scan import available_backends
+    from ..version import __version__
 
     presets = {}
     for name in PRESETS:
@@ -23,7 +26,7 @@ def _info(args) -> int:
             "params": {b: sum(p.numel() for p in DescPP(get_config(name, block=b)).parameters())
                        for b in BLOCKS},
         }
-    from .weights import default_weights_path
+    from ..weights import default_weights_path
 
     info = {
         "version": __version__,
@@ -45,23 +48,6 @@ def _info(args) -> int:
     return 0
 
 
-def emit_results(results: dict, table: str, json_out: str | None, markdown_out: str | None,
-                 plot=None, plot_out: str | None = None):
-    """Print the table (or the JSON with ``--json -``) and write the requested files."""
-    from pathlib import Path
-
-    if json_out == "-":
-        print(json.dumps(results, indent=2))
-    else:
-        print(table)
-        if json_out:
-            Path(json_out).write_text(json.dumps(results, indent=2))
-    if markdown_out:
-        Path(markdown_out).write_text(table + "\n")
-    if plot_out:
-        plot(results, plot_out)
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="descpp", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -74,22 +60,33 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _registrars():
+    from ..eval.cli import register as evaluation
+    from ..slam.cli import register as slam
+    from ..slam.cli import register_vocab as vocab
+    from ..train.cli import register as train
+    from ..train.cli import register_curves as curves
+    from ..train.cli import register_select as select
     from .bench import register as bench
     from .demo import register as demo
-    from .eval.cli import register as evaluation
     from .export import register as export
-    from .slam.cli import register_eval as slam
-    from .slam.vocabulary import register as vocab
-    from .hub import register as weights
-    from .train.cli import register as train
-    from .train.cli import register_select as select
-    from .train.curves import register as curves
+    from .match import register as match
+    from .weights import register as weights
 
-    return [demo, evaluation, train, select, curves, bench, export, slam, vocab, weights]
+    return [demo, evaluation, _register_data, match, train, select, curves, bench, export, slam, vocab, weights]
+
+
+def _register_data(sub):
+    from ..data.cli import register
+    from ..slam.cli import register_data as synth_stereo
+
+    p = sub.add_parser("data", help="datasets")
+    dsub = p.add_subparsers(dest="data_command", required=True)
+    register(dsub)
+    synth_stereo(dsub)
 
 
 def main(argv: list[str] | None = None) -> int:
-    from .hub import FetchError
+    from ..hub import FetchError
 
     args = build_parser().parse_args(argv)
     try:
@@ -97,7 +94,3 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, TypeError, FileNotFoundError, FetchError) as exc:
         print(f"descpp {args.command}: error: {exc}", file=sys.stderr)
         return 2
-
-
-if __name__ == "__main__":  # python -m descpp.cli (used by torchrun)
-    sys.exit(main())

@@ -1,0 +1,104 @@
+"""Network inputs from an extractor's output: validation, normalised geometry, Z-order.
+
+Shared by inference (:class:`descpp.Enhancer`) and training, so both feed the network alike.
+"""
+from __future__ import annotations
+
+from typing import Any, Mapping
+
+import numpy as np
+import torch
+
+from .binary import unpack_bits
+from .config import ModelConfig
+from .zorder import zorder_permutation
+
+
+def normalize_keypoints(xy: np.ndarray, image_size) -> np.ndarray:
+    """SuperGlue-style ``(p - c) / (0.7 * max(W, H))`` with ``c = (W/2, H/2)``, in float32."""
+    w, h = float(image_size[0]), float(image_size[1])
+    xy = np.asarray(xy, dtype=np.float32)
+    return (xy - np.array([w / 2, h / 2], np.float32)) / np.float32(0.7 * max(w, h))
+
+
+def prepare_inputs(config: ModelConfig, features: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Validate raw features and make the network inputs.
+
+    Returns ``desc`` (N, D) float32 (±1 for binary presets), ``geo`` (N, G) float32 normalised
+    geometry, both in Z-order, and ``perm`` (N,) int64 with ``sorted = original[perm]``.
+    """
+    for key in ("keypoints", "descriptors", "image_size"):
+        if key not in features:
+            raise ValueError(f"features[{key!r}] is missing")
+    xy = as_numpy(features["keypoints"], "keypoints").astype(np.float32)
+    if xy.ndim != 2 or xy.shape[1] != 2:
+        raise ValueError(f"keypoints must be (N, 2), got shape {xy.shape}")
+    n = xy.shape[0]
+    size = np.asarray(as_numpy(features["image_size"], "image_size"), dtype=np.float64).reshape(-1)
+    if size.shape != (2,) or not (size > 0).all():
+        raise ValueError(f"image_size must be (W, H) > 0, got {size.tolist()}")
+    _check_inside(xy, size)
+    desc = _network_descriptors(config, as_numpy(features["descriptors"], "descriptors"), n)
+    xy = xy + np.float32(config.pixel_offset)
+    geo = np.concatenate([normalize_keypoints(xy, size).reshape(n, 2),
+                          *(c[:, None] for c in _geometry_columns(config, features, n))], axis=1)
+    perm = zorder_permutation(xy)
+    return desc[perm], geo[perm], perm
+
+
+def _check_inside(xy: np.ndarray, size: np.ndarray):
+    """Keypoints (N, 2) must lie on the image of ``size`` (W, H). One pixel of slack on each side
+    admits both pixel conventions (centre of the top-left pixel at 0 or at 0.5); anything further
+    out means the keypoints and ``image_size`` do not belong together, and the network's
+    normalised positions would silently be wrong."""
+    outside = (xy < -1.0).any(axis=1) | (xy[:, 0] > size[0]) | (xy[:, 1] > size[1])
+    if outside.any():
+        i = int(np.flatnonzero(outside)[0])
+        raise ValueError(f"{int(outside.sum())} of {len(xy)} keypoints lie outside the "
+                         f"{size[0]:g} x {size[1]:g} image (e.g. #{i} at ({xy[i, 0]:g}, {xy[i, 1]:g})); "
+                         "is image_size (W, H) the size of the image they were detected on?")
+
+
+_COLUMN_KEYS = {"scale": "scales", "orientation": "oris", "score": "keypoint_scores"}
+
+
+def _geometry_columns(config: ModelConfig, features: Mapping[str, Any], n: int) -> list[np.ndarray]:
+    cols = []
+    for col in config.geometry[2:]:
+        key = _COLUMN_KEYS[col]
+        if key not in features:
+            raise ValueError(f"preset {config.preset!r} needs features[{key!r}] ({col})")
+        v = as_numpy(features[key], key).astype(np.float32).reshape(-1)
+        if v.shape[0] != n:
+            raise ValueError(f"features[{key!r}] has {v.shape[0]} rows, keypoints have {n}")
+        cols.append(v)
+    return cols
+
+
+def _network_descriptors(config: ModelConfig, desc: np.ndarray, n: int) -> np.ndarray:
+    if desc.ndim != 2 or desc.shape[0] != n:
+        raise ValueError(f"descriptors must be (N={n}, width), got shape {desc.shape}")
+    if config.binary:
+        if desc.dtype != np.uint8:
+            raise TypeError(f"preset {config.preset!r} takes packed uint8 descriptors, got {desc.dtype}")
+        if desc.shape[1] != config.descriptor_bytes:
+            raise ValueError(f"preset {config.preset!r} takes {config.descriptor_bytes} bytes per "
+                             f"descriptor, got {desc.shape[1]}")
+        return unpack_bits(desc)
+    if not np.issubdtype(desc.dtype, np.floating):
+        raise TypeError(f"preset {config.preset!r} takes float descriptors, got {desc.dtype}")
+    if desc.shape[1] != config.descriptor_dim:
+        raise ValueError(f"preset {config.preset!r} takes {config.descriptor_dim}-d descriptors, "
+                         f"got {desc.shape[1]}")
+    return desc.astype(np.float32)
+
+
+def as_numpy(x: Any, name: str) -> np.ndarray:
+    if isinstance(x, torch.Tensor):
+        x = x.detach().cpu().numpy()
+    arr = np.asarray(x)
+    if arr.dtype == object:
+        raise TypeError(f"features[{name!r}] is not a numeric array")
+    if np.issubdtype(arr.dtype, np.floating) and not np.isfinite(arr).all():
+        raise ValueError(f"features[{name!r}] contains NaN or inf")
+    return arr
