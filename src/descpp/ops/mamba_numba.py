@@ -15,7 +15,7 @@ Indices into the arrays are unsigned so that numba's negative-index wraparound d
 vector loads into gathers. The kernels use numpy's error model: under numba's default one every
 float division checks for a zero divisor and may raise, which keeps loops with a division (the
 sigmoids and softplus of the backward's per-step loops) scalar; no divisor here can be zero
-(1 + e >= 1, 2 + v >= 2). The softplus loop alone measured 389 -> 68 us per block and step sweep.
+(1 + e >= 1, 2 + v >= 2).
 """
 from __future__ import annotations
 
@@ -74,9 +74,8 @@ def conv_silu(xz, weight, bias, ne):
 
     Args: xz (Bt, L, >= ne) float32 C-contiguous; weight (K, ne) (taps first, the last tap at the
     current step); bias (ne,). Returns (Bt, L, ne) float32. Work items are chunks of whole rows, so
-    each sweeps ``xz`` and the output in order; blocks of channels over all steps had touched every
-    4 KB row of ``xz`` once per block (Skylake-SP, E = 512: L = 2000 forward 2.5 -> 1.7 ms on 2
-    threads; L = 1024 backward 3.5 -> 2.4 ms on 2 threads, 7 -> 3.9 ms on 1).
+    each sweeps ``xz`` and the output in order (blocks of channels over all steps would touch every
+    4 KB row of ``xz`` once per block).
     """
     nb, nl = xz.shape[0], xz.shape[1]
     out = np.empty((nb, nl, ne), dtype=np.float32)
@@ -323,8 +322,8 @@ def _backward_block(u, x_dbl, dt_weight, dt_bias, At, D, xz, gy, gu, gxz, gdw, g
             _prefetch_rows(gu, b, back, e0, width)
             _prefetch_rows(xz, b, back, np.uint64(ne) + e0, width)
             _prefetch_rows(gxz, b, back, np.uint64(ne) + e0, width)
-            # the gate's gradients in loops of few arrays each: the one loop that wrote five
-            # arrays did not vectorise (L = 1024, 1 thread: 48.4 -> 46.0 ms)
+            # the gate's gradients in loops of few arrays each: one loop writing five arrays does
+            # not vectorise
             zt, gyt, gzt = xz[b, t, ne:], gy[b, t], gxz[b, t, ne:]
             for w in range(width):
                 sz[w] = sigmoid(zt[e0 + w])

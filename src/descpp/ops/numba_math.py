@@ -7,14 +7,13 @@ compiles. They are numba's process-wide settings, and an environment that names 
 
 - Threading layer: OpenMP first (``NUMBA_THREADING_LAYER`` or ``NUMBA_THREADING_LAYER_PRIORITY``
   override). Numba's default prefers TBB where it is installed (Debian's OpenCV pulls it in), and TBB
-  workers beside torch's OpenMP threads measured no faster on 2 threads than on 1 (the scan at
-  N = 2000: 13.3 ms with 2 TBB threads, 14.5 ms on 1 thread, 7.3 ms with 2 OpenMP threads; torch's
-  matmuls slowed down too).
+  workers beside torch's OpenMP threads compete with them for the cores: the scan gained nothing
+  from a second thread and torch's matmuls slowed down (docs/runtime.md).
 - Vector width: on CPUs with AVX-512, 512-bit vectors (``NUMBA_CPU_NAME`` or ``NUMBA_CPU_FEATURES``
   override). LLVM's tuning for Intel's AVX-512 server cores prefers 256-bit vectors; numba follows
   it unless the feature string says ``-prefer-256-bit``. The scan's state loop is bound by the
-  exponential's arithmetic, and 512-bit vectors ran the scan forward 15-27 % faster and the convolutions
-  10-30 % (Skylake-SP, 2 threads, ``benchmarks/vector_width_ab.py``).
+  exponential's arithmetic, so twice the lanes pay there (``benchmarks/vector_width_ab.py``
+  measures it; docs/runtime.md has the figures).
   It has no effect where numba compiled something before descpp was imported.
 """
 from __future__ import annotations
@@ -38,8 +37,8 @@ if not {"NUMBA_CPU_NAME", "NUMBA_CPU_FEATURES"} & set(os.environ):
 
 LOG2E = np.float32(1.4426950408889634)
 # 2^f on [-1, 0], degree 5 with p(0) = 1 exactly (relative minimax by Lawson's reweighted least
-# squares): relative error 8.4e-8, 2.3e-7 when evaluated in float32. Degree 6 (1e-7 in float32) was
-# 5-10 % slower in the scan forward (Skylake-SP, L = 1000, 1 and 2 threads).
+# squares): relative error 8.4e-8, 2.3e-7 when evaluated in float32. Degree 6 buys little accuracy in
+# float32 for one more FMA in the scan's hottest loop.
 _P0, _P1, _P2 = np.float32(1.0), np.float32(0.6931437253952026), np.float32(0.2401801496744156)
 _P3, _P4, _P5 = np.float32(0.0552973598241806), np.float32(0.00920579768717289), np.float32(0.0009449035860598087)
 

@@ -56,18 +56,29 @@ def evaluate_sequences(sequences, methods, runs: int = 5, noise: float = 2.0, n_
             Path(tum_dir).mkdir(parents=True, exist_ok=True)
             write_tum(Path(tum_dir) / f"{seq.name}_{m.replace(':', '_').replace('/', '_')}_run{r}.txt",
                       seq.timestamps[:len(res)], est)
+    return summarise_runs(out, methods)
+
+
+def summarise_runs(out: dict, methods) -> dict:
+    """Fill in each (sequence, method) record's statistics over its runs, and ``out["methods"]``:
+    per method, pooled over sequences. Shared by the Python VO and ORB-SLAM2 evaluations, whose
+    records hold per-run lists (``ate_rmse``, ``tmp_mean_runs``, ``tracked_fraction_runs``,
+    ``segments_runs``, ``times_ms``; ``lost_frames_runs`` optional). A run without any ATE
+    (nothing tracked) is nan and left out of the mean."""
     for entry in out["sequences"].values():
         for rec in entry["methods"].values():
-            a = np.array(rec["ate_rmse"])
-            rec.update(ate_mean=float(a.mean()), ate_std=float(a.std()),
+            a = np.array(rec["ate_rmse"], np.float64)
+            finite = np.isfinite(a).any()
+            rec.update(ate_mean=float(np.nanmean(a)) if finite else float("nan"),
+                       ate_std=float(np.nanstd(a)) if finite else float("nan"),
                        tmp_mean=float(np.mean(rec["tmp_mean_runs"])), tmp_std=float(np.std(rec["tmp_mean_runs"])),
                        tracked_fraction=float(np.mean(rec["tracked_fraction_runs"])),
                        failed_runs=int(sum(f < MIN_TRACKED for f in rec["tracked_fraction_runs"])),
                        segments_mean=float(np.mean(rec["segments_runs"])),
-                       lost_frames_mean=float(np.mean(rec["lost_frames_runs"])),
                        reliable=bool(min(rec["tracked_fraction_runs"]) >= MIN_TRACKED),
                        time_per_frame_ms={k: float(np.median(v)) for k, v in rec["times_ms"].items()})
-    # Flat view per method, pooled over sequences, as the issue's schema asks.
+            if "lost_frames_runs" in rec:
+                rec["lost_frames_mean"] = float(np.mean(rec["lost_frames_runs"]))
     out["methods"] = {}
     for m in methods:
         recs = [e["methods"][m] for e in out["sequences"].values() if m in e["methods"]]

@@ -180,7 +180,7 @@ def evaluate_orbslam2(sequences, methods, vocabularies: dict[str, str | Path], b
 
     from ..methods import parse_method
     from .datasets import load_kitti
-    from .evaluate import MIN_TRACKED, segment_ate_arrays
+    from .evaluate import segment_ate_arrays, summarise_runs
 
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
@@ -218,15 +218,4 @@ def evaluate_orbslam2(sequences, methods, vocabularies: dict[str, str | Path], b
                  "track": log.track_ms - log.extract_ms - log.enhance_ms}
         for k, v in steps.items():
             rec["times_ms"].setdefault(k, []).append(float(np.median(v[1:])))
-    for entry in out["sequences"].values():
-        for rec in entry["methods"].values():
-            a = np.array(rec["ate_rmse"])
-            rec.update(ate_mean=float(np.nanmean(a)) if np.isfinite(a).any() else float("nan"),
-                       ate_std=float(np.nanstd(a)) if np.isfinite(a).any() else float("nan"),
-                       tmp_mean=float(np.mean(rec["tmp_mean_runs"])), tmp_std=float(np.std(rec["tmp_mean_runs"])),
-                       tracked_fraction=float(np.mean(rec["tracked_fraction_runs"])),
-                       failed_runs=int(sum(f < MIN_TRACKED for f in rec["tracked_fraction_runs"])),
-                       segments_mean=float(np.mean(rec["segments_runs"])),
-                       reliable=bool(min(rec["tracked_fraction_runs"]) >= MIN_TRACKED),
-                       time_per_frame_ms={k: float(np.median(v)) for k, v in rec["times_ms"].items()})
-    return out
+    return summarise_runs(out, methods)
