@@ -11,16 +11,19 @@ from descpp.cli import main
 def test_bench_json_schema(tmp_path, capsys):
     out = tmp_path / "b.json"
     assert main(["bench", "--sizes", "16,32", "--block", "mamba-afts", "--block", "transformer",
-                 "--dtype", "fp32", "--dtype", "bf16", "--repeats", "2", "--warmup", "1",
+                 "--dtype", "fp32", "--dtype", "bf16", "--dtype", "int8", "--dtype", "auto",
+                 "--repeats", "2", "--warmup", "1",
                  "--json", str(out), "--plot", str(tmp_path / "b.png"), "--markdown",
                  str(tmp_path / "b.md")]) == 0
     res = json.loads(out.read_text())
     assert isinstance(res["device"], str) and res["device"]
     rows = res["results"]
+    assert res["auto_dtype"] == Enhancer("orb").dtype  # auto is resolved, not a row of its own
     assert {(r["block"], r["dtype"], r["n"]) for r in rows} == {
-        (b, d, n) for b in ("mamba-afts", "transformer", "aft") for d in ("fp32", "bf16") for n in (16, 32)}
+        (b, d, n) for b in ("mamba-afts", "transformer", "aft") for d in ("fp32", "bf16", "int8") for n in (16, 32)}
     for r in rows:
-        for key in ("block", "preset", "dtype", "n", "median_ms", "min_ms", "params", "ratio_to_aft"):
+        for key in ("block", "preset", "dtype", "n", "median_ms", "min_ms", "params", "ratio_to_aft",
+                    "ratio_to_aft_fp32"):
             assert key in r
         assert r["min_ms"] <= r["median_ms"]
     assert set(res["matmul_floor_ms"]) == {"fp32", "bf16"}
@@ -34,6 +37,7 @@ def test_bench_json_schema(tmp_path, capsys):
     for r in rows:  # every block's ratio is to the AFT block of the same dtype and size
         assert r["ratio_to_aft"] > 0
         assert by_key[("aft", r["dtype"], r["n"])]["ratio_to_aft"] == 1.0
+        assert by_key[("aft", "fp32", r["n"])]["ratio_to_aft_fp32"] == 1.0
 
 
 def test_blocks_are_timed_in_turns_with_a_rotating_order():

@@ -15,6 +15,7 @@ from .config import ModelConfig
 from .inputs import as_numpy, prepare_inputs
 from .model import DescPP
 from .model.compiled import compile_model
+from .model.quantized import quantize_int8
 from .weights import CheckpointError, default_weights_path, load_state, read_weights, resolve_config
 from .zorder import inverse_permutation
 
@@ -72,12 +73,15 @@ class Enhancer:
         weights: see :func:`load_model`; ``"default"`` uses the shipped weights (a warning and random
             initialisation when this version ships none).
         device: torch device; default CUDA when available, else CPU.
-        dtype: ``"fp32"``, ``"bf16"`` (bf16 matmuls; the scan, LayerNorms and softmaxes stay fp32)
-            or ``"auto"``: fp32, except on CPUs with native bf16 matmuls (AMX / AVX512-BF16) where
-            bf16 measures faster for this network (timed once, cached; see :mod:`descpp.autotune`).
+        dtype: ``"fp32"``, ``"bf16"`` (bf16 matmuls; the scan, LayerNorms and softmaxes stay fp32),
+            ``"int8"`` (CPU: dynamically quantised int8 linear layers, :mod:`descpp.model.quantized`)
+            or ``"auto"``: the fastest of those this CPU runs well (bf16 only with native bf16
+            matmuls, int8 only where it agrees with fp32 on these weights), timed once and cached
+            (:mod:`descpp.autotune`); fp32 on CUDA.
         compile: run the network through ``torch.compile`` (see :mod:`descpp.model.compiled`):
             the first image pays about a minute of compilation, later ones run faster; images of
-            fewer than 2 keypoints stay eager (a size-1 graph would compile again).
+            fewer than 2 keypoints stay eager (a size-1 graph would compile again). Not with int8
+            (``auto`` then chooses between fp32 and bf16).
     """
 
     def __init__(self, preset: str = "orb", weights: str | Path | None = "default",
@@ -89,12 +93,25 @@ class Enhancer:
         self.trained = weights is not None
         self.device = torch.device(device) if device is not None else torch.device(
             "cuda" if torch.cuda.is_available() else "cpu")
-        if dtype not in ("fp32", "bf16", "auto"):
-            raise ValueError(f"dtype must be 'fp32', 'bf16' or 'auto', got {dtype!r}")
+        if dtype not in ("fp32", "bf16", "int8", "auto"):
+            raise ValueError(f"dtype must be 'fp32', 'bf16', 'int8' or 'auto', got {dtype!r}")
+        if dtype == "int8" and (self.device.type != "cpu" or compile):
+            raise ValueError("dtype='int8' runs on CPU and without compile=True; "
+                             f"got device {self.device.type}, compile={compile}")
         self.model = load_model(preset, weights, **overrides).to(self.device)
         self.config = self.model.config
-        self.dtype = choose_dtype(self.model, self.device) if dtype == "auto" else dtype
-        self.forward = compile_model(self.model, self.device) if compile else self.model
+        self._select_network(dtype, compile)
+
+    def _select_network(self, dtype: str, compile: bool = False):
+        """Set ``dtype`` (resolving ``auto``), ``forward`` (what runs N >= 2) and ``eager`` (N < 2)."""
+        quantized = None
+        if dtype == "auto":
+            dtype, quantized = choose_dtype(self.model, self.device, allow_int8=not compile)
+        elif dtype == "int8":
+            quantized = quantize_int8(self.model)
+        self.dtype = dtype
+        self.eager = quantized if quantized is not None else self.model
+        self.forward = compile_model(self.model, self.device) if compile else self.eager
 
     @classmethod
     def from_model(cls, model: DescPP, device=None, dtype: str = "fp32") -> "Enhancer":
@@ -102,8 +119,7 @@ class Enhancer:
         self = cls.__new__(cls)
         self.model, self.config, self.trained = model, model.config, True
         self.device = torch.device(device) if device is not None else next(model.parameters()).device
-        self.dtype = choose_dtype(model, self.device) if dtype == "auto" else dtype
-        self.forward = model
+        self._select_network(dtype)  # int8: a quantised copy of the weights as they are now
         return self
 
     def prepare(self, features: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -122,7 +138,7 @@ class Enhancer:
         m = None if mask is None else torch.from_numpy(mask).to(self.device)
         ctx = torch.autocast(self.device.type, dtype=torch.bfloat16) if self.dtype == "bf16" \
             else nullcontext()
-        forward = self.forward if desc.shape[-2] >= 2 else self.model
+        forward = self.forward if desc.shape[-2] >= 2 else self.eager
         with ctx:
             out = forward(d, k, m)
         return out.float().cpu().numpy()

@@ -1,10 +1,14 @@
-"""``dtype="auto"``: the faster of fp32 and bf16 for this CPU, measured once and remembered.
+"""``dtype="auto"``: the fastest accurate dtype for this CPU, measured once and remembered.
 
-A rule ("bf16 where the CPU has AMX") is not enough: with bf16 matmuls, the casts around them can
-make a whole forward slower than fp32 on the same AMX machine, depending on N and the torch build.
-So where the CPU multiplies bf16 natively, the first ``Enhancer`` times both dtypes on the
-preset's network (about a second) and the choice is cached per CPU model, torch and descpp
-version, preset and thread count in ``<cache dir>/dtype.json``. CPUs without native bf16 always get fp32.
+Candidates on CPU: fp32; bf16 where the CPU multiplies bf16 natively (AMX / AVX512-BF16: emulated
+elsewhere, and slower); int8 (dynamically quantised linear layers, :mod:`descpp.model.quantized`)
+where torch has a quantised backend **and** the int8 network agrees with fp32 on this model's
+weights (ORB: >= 99 % of the bits, float presets: mean cosine >= 0.999, on generated keypoints;
+checked for every model, as it depends on the weights). A rule is not enough: bf16's casts and
+int8's activation quantisation can cost more than their matmuls save, depending on N and the
+torch build. So the first ``Enhancer`` times the candidates on the preset's network (a second or
+two) and the timings are cached per CPU model, torch and descpp version, preset and thread count
+in ``<cache dir>/dtype.json``. CUDA gets fp32.
 """
 from __future__ import annotations
 
@@ -50,13 +54,47 @@ def _cache_file() -> Path:
     return cache_dir() / "dtype.json"
 
 
+INT8_MIN_BITS = 0.99      # binary presets: fraction of output bits int8 must share with fp32
+INT8_MIN_COSINE = 0.999   # float presets: mean cosine between int8 and fp32 descriptors
+
+
+def generated_inputs(config, n: int, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+    """(1, n, D) descriptors (signs or unit vectors) and (1, n, G) geometry in the network's ranges."""
+    g = torch.Generator().manual_seed(seed)
+    d = torch.randn(1, n, config.descriptor_dim, generator=g)
+    d = d.sign() if config.binary else torch.nn.functional.normalize(d, dim=-1)
+    return d, torch.rand(1, n, len(config.geometry), generator=g) - 0.5
+
+
+def candidates(device: torch.device) -> list[str]:
+    """The dtypes worth timing on ``device``."""
+    if device.type != "cpu":
+        return ["fp32"]
+    from .model.quantized import int8_supported
+
+    return ["fp32"] + (["bf16"] if native_bf16() else []) + (["int8"] if int8_supported() else [])
+
+
+def int8_agreement(model, quantized, n: int = 1000) -> float:
+    """How closely ``quantized`` reproduces ``model``: the fraction of equal output signs (binary
+    presets) or the mean cosine (float presets) on ``n`` generated keypoints."""
+    d, k = generated_inputs(model.config, n, seed=1)
+    with torch.inference_mode():
+        a, b = model(d, k)[0], quantized(d, k)[0]
+    if model.config.binary:
+        return float(((a > 0) == (b > 0)).float().mean())
+    return float(torch.nn.functional.cosine_similarity(a, b, dim=-1).mean())
+
+
+def int8_accurate(model, quantized) -> bool:
+    agreement = int8_agreement(model, quantized)
+    return agreement >= (INT8_MIN_BITS if model.config.binary else INT8_MIN_COSINE)
+
+
 def time_forward(model, dtype: str, n: int, repeats: int = 3) -> float:
-    """Median seconds of one forward of ``model`` on ``n`` random keypoints in ``dtype``."""
-    cfg = model.config
-    g = torch.Generator().manual_seed(0)
-    d = torch.randn(1, n, cfg.descriptor_dim, generator=g)
-    d = d.sign() if cfg.binary else torch.nn.functional.normalize(d, dim=-1)
-    k = torch.rand(1, n, len(cfg.geometry), generator=g) - 0.5
+    """Median seconds of one forward of ``model`` on ``n`` generated keypoints; ``dtype="bf16"``
+    under bf16 autocast (pass an int8 model itself for int8)."""
+    d, k = generated_inputs(model.config, n)
     ctx = (lambda: torch.autocast("cpu", dtype=torch.bfloat16)) if dtype == "bf16" else nullcontext
     times = []
     with torch.inference_mode():
@@ -69,31 +107,46 @@ def time_forward(model, dtype: str, n: int, repeats: int = 3) -> float:
     return float(np.median(times))
 
 
-def measure(model) -> dict[str, float]:
-    """Summed median forward seconds over ``SIZES`` for each dtype."""
-    return {dt: sum(time_forward(model, dt, n) for n in SIZES) for dt in ("fp32", "bf16")}
+def measure(model, dtypes=("fp32", "bf16"), quantized=None) -> dict[str, float]:
+    """Summed median forward seconds over ``SIZES`` for each of ``dtypes`` (int8 times ``quantized``,
+    made here when not given)."""
+    nets = {dt: model for dt in dtypes}
+    if "int8" in dtypes:
+        from .model.quantized import quantize_int8
+
+        nets["int8"] = quantized if quantized is not None else quantize_int8(model)
+    return {dt: sum(time_forward(nets[dt], dt, n) for n in SIZES) for dt in dtypes}
 
 
-def choose_dtype(model, device: torch.device) -> str:
-    """``"fp32"`` or ``"bf16"`` for ``model`` on ``device`` (see the module docstring)."""
-    if device.type != "cpu" or not native_bf16():
-        return "fp32"
+def choose_dtype(model, device: torch.device, allow_int8: bool = True) -> tuple[str, object | None]:
+    """The dtype for ``model`` on ``device`` (see the module docstring) and, when it is int8, the
+    quantised network (else None)."""
+    allowed = [dt for dt in candidates(device) if allow_int8 or dt != "int8"]
+    quantized = None
+    if "int8" in allowed:
+        from .model.quantized import quantize_int8
+
+        quantized = quantize_int8(model)
+        if not int8_accurate(model, quantized):
+            allowed.remove("int8")
+    if allowed == ["fp32"]:
+        return "fp32", None
     key = cache_key(model.config.preset)
     path = _cache_file()
     try:
         known = json.loads(path.read_text()) if path.is_file() else {}
     except (OSError, ValueError):
         known = {}
-    if key in known and known[key].get("dtype") in ("fp32", "bf16"):
-        return known[key]["dtype"]
-    times = measure(model)
-    choice = min(times, key=times.get)
-    known[key] = {"dtype": choice, "seconds": times, "sizes": list(SIZES)}
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
-        tmp.write_text(json.dumps(known, indent=2))
-        tmp.replace(path)
-    except OSError:
-        pass  # a read-only cache only costs the measurement next time
-    return choice
+    seconds = known.get(key, {}).get("seconds", {})
+    if not all(isinstance(seconds.get(dt), (int, float)) for dt in allowed):
+        seconds = {**seconds, **measure(model, tuple(allowed), quantized)}
+        known[key] = {"seconds": seconds, "sizes": list(SIZES)}
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+            tmp.write_text(json.dumps(known, indent=2))
+            tmp.replace(path)
+        except OSError:
+            pass  # a read-only cache only costs the measurement next time
+    choice = min(allowed, key=lambda dt: seconds[dt])
+    return choice, quantized if choice == "int8" else None

@@ -1,12 +1,12 @@
 """``descpp bench``: the paper's module-level runtime table on this machine.
 
-For each context block, dtype and keypoint count: median / min / spread of repeated forward passes
-after warm-up, parameters, peak memory, and the ratio to the AFT-only block; the matmul floor (the
-model's matmul FLOPs over the median throughput of a layer-shaped GEMM); and the whole front-end
-cost per frame (extract + enhance + match). For one dtype and N the blocks and the GEMM are timed
-in turns (repeat r runs each once, the order rotating), so that a machine whose speed drifts from
-second to second (shared VMs: +-30 % here) slows all of them alike; a block's ratio to the AFT
-block is the median of its per-repeat ratios.
+For each context block, dtype (fp32, bf16, int8) and keypoint count: median / min / spread of
+repeated forward passes after warm-up, parameters, peak memory, and the ratio to the AFT-only block
+(FeatureBooster's); the matmul floor (the model's matmul FLOPs over the median throughput of a
+layer-shaped GEMM); and the whole front-end cost per frame (extract + enhance + match). For one N
+every block in every dtype and the GEMMs are timed in turns (repeat r runs each once, the order
+rotating), so that a machine whose speed drifts from second to second (shared VMs: +-30 % here)
+slows all of them alike; a ratio is the median of the per-repeat ratios.
 """
 from __future__ import annotations
 
@@ -115,47 +115,69 @@ def _peak_memory_mb(fn, device) -> float:
 def run_benchmark(preset: str = "orb", blocks=BLOCKS, sizes=(500, 1000, 2000, 4000, 8000),
                   dtypes=("fp32",), repeats: int = 10, warmup: int = 3, device=None,
                   pipeline_sizes=(1000, 2000), progress: bool = True, compile: bool = False) -> dict:
+    """The runtime table; ``dtypes`` from fp32, bf16, int8 and auto (the dtype an ``Enhancer`` of
+    the preset's shipped weights picks here, recorded as ``auto_dtype``). For each N every
+    (block, dtype) and each dtype's reference GEMM are timed in the same turns, so each row has
+    ``ratio_to_aft`` (the AFT block in the same dtype) and ``ratio_to_aft_fp32`` (the AFT block in
+    fp32, FeatureBooster's own precision), both paired per turn."""
     from tqdm import tqdm
 
+    from .model.quantized import quantize_int8
+
     device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
+    auto_dtype = None
+    if "auto" in dtypes:
+        from .api import Enhancer
+
+        auto_dtype = Enhancer(preset, device=device).dtype
+    dtypes = tuple(dict.fromkeys(auto_dtype if dt == "auto" else dt for dt in dtypes))
+    if compile and "int8" in dtypes:
+        raise ValueError("int8 networks are not compiled: drop --compile or the int8 dtype")
     results = []
     gemm_tflops: dict = {}
     models = {b: load_model(preset, block=b).to(device).eval() for b in blocks}
-    calls = {b: compile_model(m, device) if compile else m for b, m in models.items()}
+    nets = {(b, dt): (quantize_int8(m) if dt == "int8" else compile_model(m, device) if compile else m)
+            for b, m in models.items() for dt in dtypes}
+    if "aft" in blocks and "fp32" not in dtypes:
+        nets[("aft", "fp32")] = compile_model(models["aft"], device) if compile else models["aft"]
+    float_dtypes = [dt for dt in dtypes if dt != "int8"]
     cfg = models[blocks[0]].config  # one preset: every block takes the same inputs
-    jobs = [(dt, n) for dt in dtypes for n in sizes]
-    for dtype, n in tqdm(jobs, desc="bench", disable=not progress):
+    for n in tqdm(sizes, desc="bench", disable=not progress):
         g = torch.Generator().manual_seed(n)
         d = torch.randn(n, cfg.descriptor_dim, generator=g).sign().to(device)
         k = (torch.randn(n, len(cfg.geometry), generator=g) * 0.5).to(device)
 
-        def forward(call):
+        def forward(net, dtype):
             def fwd():
                 with torch.inference_mode(), _autocast(device, dtype):
-                    call(d, k)
+                    net(d, k)
             return fwd
 
-        fwds = {block: forward(calls[block]) for block in blocks}
-        gemm, gemm_flops = gemm_call(device, dtype)
-        times = time_in_turns({**fwds, GEMM_KEY: gemm}, device, repeats, warmup)
-        gemm_tflops.setdefault(dtype, []).append(gemm_flops / (statistics.median(times[GEMM_KEY]) / 1e3) / 1e12)
-        ref = times.get("aft")
+        calls = {key: forward(net, key[1]) for key, net in nets.items()}
+        gemms = {dt: gemm_call(device, dt) for dt in float_dtypes}
+        calls.update({(GEMM_KEY, dt): fn for dt, (fn, _) in gemms.items()})
+        times = time_in_turns(calls, device, repeats, warmup)
+        for dt, (_, flops) in gemms.items():
+            gemm_tflops.setdefault(dt, []).append(flops / (statistics.median(times[(GEMM_KEY, dt)]) / 1e3) / 1e12)
         for block in blocks:
-            t = times[block]
-            results.append({
-                "block": block, "preset": preset, "dtype": dtype, "n": n,
-                "median_ms": statistics.median(t), "min_ms": min(t),
-                "iqr_ms": float(np.subtract(*np.percentile(t, [75, 25]))),
-                "ratio_to_aft": paired_ratio(t, ref) if ref else None,
-                "params": sum(p.numel() for p in models[block].parameters()),
-                "matmul_gflop": matmul_flops(models[block], n) / 1e9,
-                "peak_memory_mb": _peak_memory_mb(fwds[block], device),
-            })
+            for dtype in dtypes:
+                t = times[(block, dtype)]
+                ref, ref32 = times.get(("aft", dtype)), times.get(("aft", "fp32"))
+                results.append({
+                    "block": block, "preset": preset, "dtype": dtype, "n": n,
+                    "median_ms": statistics.median(t), "min_ms": min(t),
+                    "iqr_ms": float(np.subtract(*np.percentile(t, [75, 25]))),
+                    "ratio_to_aft": paired_ratio(t, ref) if ref else None,
+                    "ratio_to_aft_fp32": paired_ratio(t, ref32) if ref32 else None,
+                    "params": sum(p.numel() for p in models[block].parameters()),
+                    "matmul_gflop": matmul_flops(models[block], n) / 1e9,
+                    "peak_memory_mb": _peak_memory_mb(calls[(block, dtype)], device),
+                })
     tflops = {dt: statistics.median(v) for dt, v in gemm_tflops.items()}  # one figure per dtype: a steadier floor
     floors = {dt: {str(n): matmul_flops(models[blocks[0]], n) / (tflops[dt] * 1e12) * 1e3 for n in sizes}
-              for dt in dtypes}
+              for dt in float_dtypes}
     out = {"device": device_description(device), "preset": preset, "repeats": repeats, "compiled": compile,
-           "results": results, "matmul_tflops": tflops,
+           "auto_dtype": auto_dtype, "results": results, "matmul_tflops": tflops,
            "matmul_floor_ms": floors, "matmul_floor_block": blocks[0]}
     if pipeline_sizes:
         out["pipeline"] = pipeline_cost(preset, pipeline_sizes, device, "auto", repeats=max(3, repeats // 2))
@@ -194,7 +216,8 @@ def pipeline_cost(preset: str, sizes, device, dtype: str = "auto", repeats: int 
 
 def markdown_table(res: dict) -> str:
     sizes = sorted({r["n"] for r in res["results"]})
-    lines = [f"Device: {res['device']}" + (", torch.compile" if res.get("compiled") else ""), "",
+    auto = f"; dtype=\"auto\" picks {res['auto_dtype']}" if res.get("auto_dtype") else ""
+    lines = [f"Device: {res['device']}" + (", torch.compile" if res.get("compiled") else "") + auto, "",
              "| block | dtype | params | " + " | ".join(f"N={n}" for n in sizes) + " |",
              "|---|---|---|" + "---|" * len(sizes)]
     for block in dict.fromkeys(r["block"] for r in res["results"]):
@@ -206,7 +229,10 @@ def markdown_table(res: dict) -> str:
             cells = []
             for n in sizes:
                 r = rows.get(n)
-                ratio = "" if not r or r["ratio_to_aft"] is None else f" ({r['ratio_to_aft']:.2f}x)"
+                ratio = "" if not r or r["ratio_to_aft"] is None else f" ({r['ratio_to_aft']:.2f}x"
+                if r and dtype != "fp32" and r.get("ratio_to_aft_fp32") is not None:
+                    ratio += f"; {r['ratio_to_aft_fp32']:.2f}x fp32 AFT"
+                ratio += ")" if ratio else ""
                 cells.append("-" if not r else f"{r['median_ms']:.1f}{ratio}")
             lines.append(f"| {block} | {dtype} | {p / 1e6:.2f} M | " + " | ".join(cells) + " |")
     for dtype, floor in res["matmul_floor_ms"].items():

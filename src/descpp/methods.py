@@ -19,6 +19,7 @@ class Method:
     enhancer: object | None = None  # an already built Enhancer (e.g. the model being trained)
     n_features: int | None = None
     options: dict = field(default_factory=dict)  # extra extractor options (precomputed features)
+    dtype: str = "auto"             # the Enhancer's dtype (fp32, bf16, int8, auto)
 
     @property
     def enhanced(self) -> bool:
@@ -47,7 +48,7 @@ class Method:
 
             path = cached_path(get_entry(name))
         digest = hashlib.sha1(Path(path).read_bytes()).hexdigest()[:12]
-        return f"{key}+descpp-{digest}"
+        return f"{key}+descpp-{digest}" + ("" if self.dtype == "auto" else f"-{self.dtype}")
 
     def raw_cache_key(self) -> str | None:
         """Folder name for the extractor's own (not enhanced) features; None for precomputed ones."""
@@ -64,7 +65,7 @@ class Method:
         if enhancer is None and self.weights is not None:
             from .api import Enhancer
 
-            enhancer = Enhancer(self.preset, weights=self.weights, device=device)
+            enhancer = Enhancer(self.preset, weights=self.weights, device=device, dtype=self.dtype)
         return extractor, enhancer
 
 
@@ -76,8 +77,9 @@ def _registry_name(weights: str, preset: str) -> str | None:
     return name if name in REGISTRY else None
 
 
-def parse_method(spec: str, n_features: int | None = None) -> Method:
-    """Parse ``<extractor>[+descpp[:<weights>]]``; weights: a file, ``authors`` or a registry name."""
+def parse_method(spec: str, n_features: int | None = None, dtype: str = "auto") -> Method:
+    """Parse ``<extractor>[+descpp[:<weights>]]``; weights: a file, ``authors`` or a registry name;
+    ``dtype``: what an enhanced method's Enhancer runs in."""
     base, plus, rest = spec.partition("+")
     if base not in EXTRACTOR_PRESET:
         raise ValueError(f"unknown extractor {base!r} in method {spec!r}; "
@@ -91,4 +93,4 @@ def parse_method(spec: str, n_features: int | None = None) -> Method:
         raise ValueError(f"method {spec!r}: empty weights path after ':'")
     if colon and not Path(weights).is_file() and not _registry_name(weights, EXTRACTOR_PRESET[base]):
         raise FileNotFoundError(f"method {spec!r}: weights file not found: {weights}")
-    return Method(spec, base, weights if colon else "default", n_features=n_features)
+    return Method(spec, base, weights if colon else "default", n_features=n_features, dtype=dtype)

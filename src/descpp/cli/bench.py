@@ -14,7 +14,8 @@ def register(sub):
     p.add_argument("--preset", default="orb")
     p.add_argument("--block", action="append", choices=BLOCKS, help="repeatable; default all four")
     p.add_argument("--sizes", default="500,1000,2000,4000,8000")
-    p.add_argument("--dtype", action="append", choices=("fp32", "bf16"), help="repeatable; default fp32")
+    p.add_argument("--dtype", action="append", choices=("fp32", "bf16", "int8", "auto"),
+                   help="repeatable; default fp32; auto: the dtype an Enhancer picks on this machine")
     p.add_argument("--repeats", type=int, default=10)
     p.add_argument("--warmup", type=int, default=3)
     p.add_argument("--device", default=None)
@@ -46,6 +47,8 @@ def run(args) -> int:
 
 def run_train(args) -> int:
 
+    if set(args.dtype or ()) - {"fp32", "bf16"}:
+        raise ValueError("--train times fp32 and bf16 training steps; int8 and auto are inference dtypes")
     device = torch.device(args.device or ("cuda" if torch.cuda.is_available() else "cpu"))
     rows = [train_throughput(preset, args.train_n, dt, repeats=max(1, args.repeats // 3), device=device)
             for preset in ("orb", "sift") for dt in (args.dtype or ("fp32",))]

@@ -12,6 +12,8 @@ def register(sub):
     p.add_argument("--no-sift", action="store_true",
                    help="ORB only (SIFT needs pycolmap, the 'sift' extra; skipped without it)")
     p.add_argument("--n-features", type=int, default=None)
+    p.add_argument("--dtype", choices=("auto", "fp32", "bf16", "int8"), default="auto",
+                   help="what the Desc++ networks run in (default: auto, as an Enhancer)")
     p.add_argument("--json", action="store_true", help="print the results JSON")
     p.set_defaults(func=run)
 
@@ -43,7 +45,7 @@ def run(args) -> int:
         photos = write_skimage_photos(out / "photos")
         synthesize(photos[0].parent, root, seed=0)
     specs = ["orb", "orb+descpp"] + (["sift", "sift+descpp"] if _with_sift(args) else [])
-    methods = [parse_method(s, args.n_features) for s in specs]
+    methods = [parse_method(s, args.n_features, args.dtype) for s in specs]
     for m in methods:
         if m.n_features is None and m.preset == "orb":
             m.n_features = 3000

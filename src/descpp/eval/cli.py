@@ -23,6 +23,8 @@ def register(sub):
     h.add_argument("--max-sequences", type=int, default=None)
     h.add_argument("--features", default=None,
                    help="precomputed SuperPoint/ALIKE features: hloc .h5 or a folder of .npz (see docs)")
+    h.add_argument("--dtype", choices=("auto", "fp32", "bf16", "int8"), default="auto",
+                   help="what the enhanced methods' networks run in (default: auto, as an Enhancer)")
     h.set_defaults(func=run_hpatches)
 
     v = esub.add_parser("invariance", help="MMA under one change at a time: zoom, rotation, tilt, photometric")
@@ -55,10 +57,10 @@ def register(sub):
     t.set_defaults(func=run_distances)
 
 
-def _methods(specs, n_features):
+def _methods(specs, n_features, dtype: str = "auto"):
     from ..methods import parse_method
 
-    return [parse_method(s, n_features) for s in specs]
+    return [parse_method(s, n_features, dtype) for s in specs]
 
 
 def run_hpatches(args) -> int:
@@ -66,7 +68,7 @@ def run_hpatches(args) -> int:
     from .report import markdown_table, plot_mma
 
     n = args.n_features if args.n_features is not None else None
-    methods = _methods(args.method, n)
+    methods = _methods(args.method, n, args.dtype)
     for m in methods:
         if m.n_features is None and m.preset == "orb":
             m.n_features = 3000

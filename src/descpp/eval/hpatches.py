@@ -116,6 +116,7 @@ def evaluate(root: str | Path, methods: list[Method], cache_dir: str | Path | No
             "seconds_per_pair": elapsed / max(1, 5 * len(seqs)),
             "enhanced": method.enhanced,
             "trained": bool(getattr(enhancer, "trained", True)) if enhancer is not None else None,
+            "dtype": getattr(enhancer, "dtype", None),  # what the network ran in ("auto" resolved)
         }
     add_relative_gains(results)
     return results

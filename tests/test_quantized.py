@@ -1,0 +1,55 @@
+"""dtype="int8": dynamically quantised linear layers that agree with fp32 on the shipped weights."""
+import numpy as np
+import pytest
+import torch
+
+from descpp import Enhancer
+from descpp.binary import unpack_bits
+from descpp.model.quantized import FLOAT_LAYERS, int8_layers, int8_supported, quantize_int8
+
+from .conftest import random_features
+
+pytestmark = pytest.mark.skipif(not int8_supported(), reason="no quantised CPU backend in this torch")
+
+
+@pytest.fixture(scope="module")
+def astronaut_features():
+    import skimage.data
+
+    from descpp.features import extract
+
+    image = skimage.data.astronaut()
+    return {"orb": extract(image, "orb", n_features=2000), "sift": extract(image, "sift-opencv")}
+
+
+@pytest.mark.parametrize("preset", ["orb", "sift"])
+def test_int8_agrees_with_fp32_on_generated_and_real_features(preset, astronaut_features):
+    fp32 = Enhancer(preset, device="cpu", dtype="fp32")
+    int8 = Enhancer(preset, device="cpu", dtype="int8")
+    for feats in (random_features(1500, preset, seed=3), astronaut_features[preset]):
+        a, b = fp32.enhance(feats)["descriptors"], int8.enhance(feats)["descriptors"]
+        assert a.dtype == b.dtype and a.shape == b.shape
+        if preset == "orb":
+            assert (unpack_bits(a) == unpack_bits(b)).mean() >= 0.99
+        else:
+            assert (a * b).sum(1).mean() >= 0.999  # unit vectors: the mean cosine
+            np.testing.assert_allclose(np.linalg.norm(b, axis=1), 1, atol=1e-5)
+
+
+def test_int8_converts_the_linear_layers_and_leaves_the_model_alone():
+    fp32 = Enhancer("orb", device="cpu", dtype="fp32").model
+    q = quantize_int8(fp32)
+    names = int8_layers(fp32)
+    assert len(names) == 24 and not any(n.endswith(FLOAT_LAYERS) for n in names)
+    modules = dict(q.named_modules())
+    assert all(type(modules[n]).__name__ == "Linear" and modules[n].__module__.startswith("torch.ao")
+               for n in names)
+    assert all(type(m) is torch.nn.Linear for n, m in fp32.named_modules() if n in names)  # untouched
+    assert type(modules["final_proj"]) is torch.nn.Linear
+
+
+def test_int8_handles_zero_one_and_many_keypoints():
+    enh = Enhancer("orb", device="cpu", dtype="int8")
+    for n in (0, 1, 3000):
+        out = enh.enhance(random_features(n))
+        assert out["descriptors"].shape == (n, 32) and out["descriptors"].dtype == np.uint8
