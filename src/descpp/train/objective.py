@@ -2,6 +2,7 @@
 softmax term, for both directions of the pair."""
 from __future__ import annotations
 
+import time
 from contextlib import nullcontext
 
 import torch
@@ -32,11 +33,14 @@ def pair_inputs(pair, config):
     return (t(da), t(ga)), (t(db), t(gb)), lab_ab, lab_ba
 
 
-def pair_objective(model, views, cfg, device) -> tuple[torch.Tensor, dict[str, float]]:
+def pair_objective(model, views, cfg, device, timings: dict | None = None) -> tuple[torch.Tensor, dict[str, float]]:
     """Summed per-anchor loss of one pair (both directions) and its :data:`STAT_KEYS` sums.
 
-    ``cfg`` is a :class:`~descpp.train.config.TrainConfig` (loss options, bf16 autocast).
+    ``cfg`` is a :class:`~descpp.train.config.TrainConfig` (loss options, bf16 autocast);
+    ``timings``, when given, gains the seconds of the network's forward (``forward``) and of the
+    loss terms (``loss``).
     """
+    t0 = time.perf_counter()
     (da, ga), (db, gb), lab_ab, lab_ba = views
     da, ga, db, gb = (x.to(device) for x in (da, ga, db, gb))
     binary = model.config.binary
@@ -45,6 +49,7 @@ def pair_objective(model, views, cfg, device) -> tuple[torch.Tensor, dict[str, f
         ea, eb = model(da, ga).float(), model(db, gb).float()
     if binary and cfg.binary_loss == "ste":
         ea, eb = straight_through_sign(ea), straight_through_sign(eb)
+    t1 = time.perf_counter()
     loss = ea.new_zeros(())
     stats = dict.fromkeys(STAT_KEYS, 0.0)
     for (x, y, ox, oy), lab in (((ea, eb, da, db), lab_ab), ((eb, ea, db, da), lab_ba)):
@@ -66,4 +71,7 @@ def pair_objective(model, views, cfg, device) -> tuple[torch.Tensor, dict[str, f
         loss = loss + cfg.nce_weight * nce
         for k, v in zip(STAT_KEYS, (ap_e.sum(), ap_o.sum(), boost.sum(), nce, ap_s.sum())):
             stats[k] += float(v.detach())
+    if timings is not None:
+        timings["forward"] = timings.get("forward", 0.0) + t1 - t0
+        timings["loss"] = timings.get("loss", 0.0) + time.perf_counter() - t1
     return loss, stats

@@ -130,7 +130,9 @@ class Trainer:
 
     def train_step(self) -> dict:
         cfg, model = self.cfg, self.model
+        t_start = time.perf_counter()
         pairs = [pair_inputs(self.get_pair(i, self.step), model.config) for i in self.pair_indices(self.step)]
+        timings = {"data": time.perf_counter() - t_start, "forward": 0.0, "loss": 0.0, "backward": 0.0}
         pairs = [p for p in pairs if len(p[2].anchors) + len(p[3].anchors) > 0]  # views sharing no keypoint
         n_anchor = torch.tensor([float(sum(len(p[2].anchors) + len(p[3].anchors) for p in pairs))])
         if self.world > 1:
@@ -141,10 +143,13 @@ class Trainer:
         self.opt.zero_grad(set_to_none=False)
         sums = torch.zeros(len(STAT_KEYS) + 1, dtype=torch.float64)  # loss, then STAT_KEYS
         for views in pairs:
-            loss, stats = pair_objective(model, views, cfg, self.device)
+            loss, stats = pair_objective(model, views, cfg, self.device, timings)
             sums += torch.tensor([loss.item(), *(stats[k] for k in STAT_KEYS)], dtype=torch.float64)
             if loss.requires_grad:  # a pair whose views share no keypoint adds nothing
+                t_back = time.perf_counter()
                 (loss / denom).backward()
+                timings["backward"] += time.perf_counter() - t_back
+        t_opt = time.perf_counter()
         if self.world > 1:
             for p in model.parameters():
                 dist.all_reduce(p.grad)
@@ -152,10 +157,12 @@ class Trainer:
         limit = float("inf") if cfg.grad_clip is None else float(cfg.grad_clip)
         grad_norm = float(torch.nn.utils.clip_grad_norm_(model.parameters(), limit))
         self.opt.step()
+        timings["optimiser"] = time.perf_counter() - t_opt  # gradient all-reduce, clipping and the step
         self.step += 1
         s = (sums / denom).tolist()
         return {"step": self.step, "loss": s[0], **dict(zip(STAT_KEYS, s[1:])),
-                "anchors": int(n_anchor), "lr": self.opt.param_groups[0]["lr"], "grad_norm": grad_norm}
+                "anchors": int(n_anchor), "lr": self.opt.param_groups[0]["lr"], "grad_norm": grad_norm,
+                "time_s": timings}
 
     # -- validation -----------------------------------------------------------------------------
     def validate(self) -> dict | None:
