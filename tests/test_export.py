@@ -1,3 +1,5 @@
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -64,3 +66,28 @@ def test_bf16_agrees_with_fp32():
     f = random_features(800, "sift")
     cos = (sift32.enhance(f)["descriptors"] * sift16.enhance(f)["descriptors"]).sum(1)
     assert cos.min() >= 0.999
+
+
+def test_int8_torchscript_export_runs_the_int8_network(tmp_path, capsys):
+    """``descpp export --dtype int8`` records the quantised layers: the file gives the eager int8
+    network's output exactly, and ONNX int8 is refused with the reason."""
+    from descpp.cli import main
+    from descpp.model.quantized import int8_supported, quantize_int8
+
+    if not int8_supported():
+        pytest.skip("no quantised CPU backend in this torch")
+    out = tmp_path / "orb_int8.pt"
+    assert main(["export", "--preset", "orb", "--format", "torchscript", "--dtype", "int8", "--out", str(out),
+                 "--check"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["dtype"] == "int8" and all(c["bit_agreement"] == 1.0 for c in report["check"].values())
+    loaded = torch.jit.load(str(out))
+    eager = quantize_int8(Enhancer("orb", device="cpu", dtype="fp32").model)
+    assert any("quantized" in str(node.kind()) for node in loaded.inlined_graph.nodes())
+    d = torch.randn(700, 256).sign()
+    k = torch.rand(700, 4) - 0.5
+    with torch.inference_mode():
+        torch.testing.assert_close(loaded(d, k), eager(d, k))
+    assert main(["export", "--preset", "orb", "--format", "onnx", "--dtype", "int8", "--out",
+                 str(tmp_path / "x.onnx")]) == 2
+    assert "TorchScript only" in capsys.readouterr().err

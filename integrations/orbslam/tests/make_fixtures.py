@@ -6,6 +6,8 @@ DIR/descpp_orb.pt           TorchScript export of the ORB preset (scan: the desc
 DIR/orb_<N>.bin             N = 0, 1, 1000, 2000, 3000: int32 N, W, H; float32 (N, 4) keypoints
                             (x, y, size, angle in degrees, cv2.KeyPoint's); uint8 (N, 32) raw ORB
                             descriptors; uint8 (N, 32) descpp.Enhancer's output (fp32)
+DIR/descpp_orb_int8.pt      the same network with int8 linear layers (``descpp export --dtype int8``)
+DIR/orb_int8_<N>.bin        as orb_<N>.bin, with descpp.Enhancer's output in dtype="int8"
 DIR/sift.pt                 TorchScript export of the SIFT preset (the kit must refuse it: 128-d)
 DIR/scan.bin                int32 Bt, L, E, S; float32 u, delta, A, B, C, D and the reference y
 
@@ -23,6 +25,7 @@ import torch
 from descpp import Enhancer, load_model
 from descpp.export import export_torchscript
 from descpp.features.opencv import features_from_cv2
+from descpp.model.quantized import quantize_int8
 from descpp.ops.scan import scan_reference
 
 SIZES = (0, 1, 1000, 2000, 3000)
@@ -75,7 +78,9 @@ def main() -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     enhancer = Enhancer("orb", args.weights, device="cpu", dtype="fp32")
+    int8 = Enhancer("orb", args.weights, device="cpu", dtype="int8")
     export_torchscript(enhancer.model, out / "descpp_orb.pt", scan="op")
+    export_torchscript(quantize_int8(enhancer.model), out / "descpp_orb_int8.pt", scan="op")
     export_torchscript(load_model("sift"), out / "sift.pt", scan="op")
     image = texture()
     size = (image.shape[1], image.shape[0])
@@ -84,8 +89,9 @@ def main() -> int:
         kps, desc = list(kps)[:n], (np.zeros((0, 32), np.uint8) if desc is None else desc[:n])
         if len(kps) != n:
             raise RuntimeError(f"the texture gave {len(kps)} ORB keypoints, {n} wanted")
-        enhanced = enhancer.enhance(features_from_cv2(kps, desc, size))["descriptors"]
-        write_case(out / f"orb_{n}.bin", kps, desc, enhanced, size)
+        feats = features_from_cv2(kps, desc, size)
+        write_case(out / f"orb_{n}.bin", kps, desc, enhancer.enhance(feats)["descriptors"], size)
+        write_case(out / f"orb_int8_{n}.bin", kps, desc, int8.enhance(feats)["descriptors"], size)
     write_scan(out / "scan.bin")
     return 0
 

@@ -1,6 +1,6 @@
 // C++ tests of the kit (ctest): the scan operator against the Python reference scan, the enhancer
 // against descpp.Enhancer on the same keypoints, and the errors of bad input.
-//   test_enhancer FIXTURE_DIR scan|parity|errors
+//   test_enhancer FIXTURE_DIR scan|parity|parity_int8|errors
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
@@ -65,11 +65,13 @@ void TestScan(const std::string& dir) {
   Expect(torch::equal(y, y2), "descpp::selective_scan accepts non-contiguous inputs");
 }
 
-void TestParity(const std::string& dir) {
-  descpp::DescppEnhancer enhancer(dir + "/descpp_orb.pt");
+// The exported model (fp32, or int8 linear layers: ``descpp export --dtype int8``) gives the bits
+// of descpp.Enhancer in the same dtype.
+void TestParity(const std::string& dir, const std::string& model, const std::string& cases) {
+  descpp::DescppEnhancer enhancer(dir + "/" + model);
   Expect(std::string(descpp::DescppEnhancer::Runtime()) == "libtorch", "runtime is libtorch");
   for (int n : {0, 1, 1000, 3000}) {
-    const auto c = descpp_test::ReadOrbCase(dir + "/orb_" + std::to_string(n) + ".bin");
+    const auto c = descpp_test::ReadOrbCase(dir + "/" + cases + std::to_string(n) + ".bin");
     const cv::Mat out = enhancer.Enhance(c.keypoints, c.raw, c.width, c.height);
     const bool shape = out.rows == n && out.cols == 32 && out.type() == CV_8UC1;
     Expect(shape, "N = " + std::to_string(n) + ": output is N x 32 CV_8UC1");
@@ -123,13 +125,14 @@ void TestErrors(const std::string& dir) {
 
 int main(int argc, char** argv) {
   if (argc != 3) {
-    std::cerr << "usage: " << argv[0] << " FIXTURE_DIR scan|parity|errors\n";
+    std::cerr << "usage: " << argv[0] << " FIXTURE_DIR scan|parity|parity_int8|errors\n";
     return 2;
   }
   const std::string dir = argv[1], which = argv[2];
   try {
     if (which == "scan") TestScan(dir);
-    else if (which == "parity") TestParity(dir);
+    else if (which == "parity") TestParity(dir, "descpp_orb.pt", "orb_");
+    else if (which == "parity_int8") TestParity(dir, "descpp_orb_int8.pt", "orb_int8_");
     else if (which == "errors") TestErrors(dir);
     else throw std::invalid_argument("unknown test " + which);
   } catch (const std::exception& e) {

@@ -60,6 +60,8 @@ def register(sub):
     o.add_argument("--n-features", type=int, default=2000, help="ORBextractor.nFeatures (ORB-SLAM2's KITTI value)")
     o.add_argument("--work", default="orbslam2_runs", help="settings, exported model and each run's logs")
     o.add_argument("--timeout", type=float, default=1800.0, help="seconds a run may take")
+    o.add_argument("--dtype", choices=("fp32", "int8"), default="fp32",
+                   help="what the enhanced methods' exported network runs in (int8: quantised linear layers)")
     o.add_argument("--json", default=None)
     o.set_defaults(func=run_orbslam2)
 
@@ -108,7 +110,8 @@ def run_orbslam2(args) -> int:
             raise FileNotFoundError(f"vocabulary for {method!r} not found: {path}")
         vocabularies[method] = path
     res = evaluate_orbslam2(args.sequence, args.method, vocabularies, binary, args.work, runs=args.runs,
-                            options=ORBSLAM2Settings(n_features=args.n_features), timeout=args.timeout)
+                            options=ORBSLAM2Settings(n_features=args.n_features), timeout=args.timeout,
+                            dtype=args.dtype)
     print(summary_table(res))
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=2))

@@ -156,19 +156,27 @@ def run(binary: str | Path, vocabulary: str | Path, settings: str | Path, sequen
     return read_frame_log(log), wall
 
 
-def export_model(weights: str, out: str | Path) -> Path:
+def export_model(weights: str, out: str | Path, dtype: str = "fp32") -> Path:
     """The TorchScript file the patched ORB-SLAM2 loads from ``DESCPP_MODEL`` for ORB + Desc++
-    with ``weights`` (``default``, a file or a registry name)."""
+    with ``weights`` (``default``, a file or a registry name), in ``dtype`` (fp32 or int8)."""
     from ..api import load_model
     from ..export import export_torchscript
 
-    return export_torchscript(load_model("orb", weights), out)
+    if dtype not in ("fp32", "int8"):
+        raise ValueError(f"ORB-SLAM2's model runs in fp32 or int8, got {dtype!r}")
+    model = load_model("orb", weights)
+    if dtype == "int8":
+        from ..model.quantized import quantize_int8
+
+        model = quantize_int8(model)
+    return export_torchscript(model, out)
 
 
 def evaluate_orbslam2(sequences, methods, vocabularies: dict[str, str | Path], binary: str | Path,
                       workdir: str | Path, runs: int = 3, options: ORBSLAM2Settings = ORBSLAM2Settings(),
-                      timeout: float = 1800.0, progress: bool = True) -> dict:
-    """ORB-SLAM2 stereo ``runs`` times per sequence and method; the schema of
+                      timeout: float = 1800.0, progress: bool = True, dtype: str = "fp32") -> dict:
+    """ORB-SLAM2 stereo ``runs`` times per sequence and method (the enhanced ones' network in
+    ``dtype``: fp32 or int8); the schema of
     :func:`~descpp.slam.evaluate.evaluate_sequences`' results.
 
     ``methods``: ``orb`` or ``orb+descpp[:WEIGHTS]``; ``vocabularies[method]``: the DBoW2 text file
@@ -192,9 +200,10 @@ def evaluate_orbslam2(sequences, methods, vocabularies: dict[str, str | Path], b
         if m not in vocabularies:
             raise ValueError(f"no vocabulary for {m!r} (descpp vocab build --method {m})")
         safe = "".join(c if c.isalnum() else "_" for c in m)
-        models[m] = export_model(method.weights, workdir / f"model_{safe}.pt") if method.enhanced else None
+        models[m] = export_model(method.weights, workdir / f"model_{safe}_{dtype}.pt", dtype) if method.enhanced else None
     out: dict = {"runs": runs, "system": "ORB-SLAM2 f2e6f51 (stereo_kitti, headless)", "sequences": {},
-                 "vocabularies": {m: str(v) for m, v in vocabularies.items()}, "settings": options.__dict__}
+                 "vocabularies": {m: str(v) for m, v in vocabularies.items()}, "settings": options.__dict__,
+                 "dtype": dtype}
     jobs = [(s, m, r) for s in sequences for m in methods for r in range(runs)]
     for s, m, r in tqdm(jobs, desc="orbslam2", disable=not progress):
         seq = load_kitti(s)
