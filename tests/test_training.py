@@ -251,3 +251,46 @@ def test_bf16_auto_autocasts_only_where_the_cpu_multiplies_bf16(monkeypatch):
     assert TrainConfig(bf16="auto").autocast_bf16(cpu)
     with pytest.raises(ValueError, match="bf16 must be"):
         TrainConfig(bf16="yes")
+
+
+@pytest.mark.parametrize("preset", ["orb", "sift"])
+def test_geometry_jitter_is_a_similarity_of_the_keypoint_frame(preset):
+    """Relative geometry survives the jitter (distance ratios, orientation differences, scale ratios)
+    and orientations stay in the extractor's range; the absolute values change."""
+    from descpp.config import get_config
+    from descpp.train.objective import jitter_geometry
+
+    from .conftest import random_features
+    from descpp.inputs import prepare_inputs
+
+    cfg = get_config(preset)
+    _, geo, _ = prepare_inputs(cfg, random_features(200, preset))
+    if preset == "orb":
+        geo[:, 3] = np.mod(geo[:, 3], 2 * np.pi)
+    out = jitter_geometry(geo, cfg, np.random.default_rng(5))
+    d0 = np.linalg.norm(geo[1:, :2] - geo[:1, :2], axis=1)
+    d1 = np.linalg.norm(out[1:, :2] - out[:1, :2], axis=1)
+    s = d1[0] / d0[0]
+    np.testing.assert_allclose(d1, s * d0, rtol=1e-4)
+    np.testing.assert_allclose(out[:, 2], s * geo[:, 2], rtol=1e-4)
+    turn = np.mod(out[:, 3] - geo[:, 3], 2 * np.pi)
+    np.testing.assert_allclose(np.minimum(turn - turn[0], 2 * np.pi - (turn - turn[0])), 0, atol=1e-4)
+    low = 0.0 if preset == "orb" else -np.pi
+    assert (out[:, 3] >= low).all() and (out[:, 3] < low + 2 * np.pi + 1e-6).all()
+    assert not np.allclose(out, geo)
+    np.testing.assert_array_equal(out, jitter_geometry(geo, cfg, np.random.default_rng(5)))
+
+
+def test_training_with_geometry_jitter_resumes_bit_for_bit(photo_dir, tmp_path):
+    straight = Trainer(_cfg(photo_dir, tmp_path / "a", max_steps=3, geometry_jitter=True))
+    straight.fit()
+    first = Trainer(_cfg(photo_dir, tmp_path / "b", max_steps=2, geometry_jitter=True))
+    first.fit()
+    resumed = Trainer(_cfg(photo_dir, tmp_path / "b", max_steps=3, geometry_jitter=True))
+    resumed.fit(resume=True)
+    for (k, a), (_, b) in zip(straight.model.state_dict().items(), resumed.model.state_dict().items()):
+        assert torch.equal(a, b), k
+    plain = Trainer(_cfg(photo_dir, tmp_path / "c", max_steps=3))
+    plain.fit()
+    assert any(not torch.equal(a, b) for a, b in zip(plain.model.state_dict().values(),
+                                                     straight.model.state_dict().values()))

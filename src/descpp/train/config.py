@@ -47,6 +47,8 @@ class TrainConfig:
     max_zoom: float = 2.0           # orbit: zoom drawn log-uniformly in [1/this, this]
     max_tilt_deg: float = 70.0      # orbit: out-of-plane tilt drawn in [0, this]
     clean_reference: bool = False   # homography data: photometric change on view B only
+    geometry_jitter: bool = False   # each view's geometry inputs under a random similarity (rotation,
+                                    # scale, shift) of the keypoint frame: see objective.jitter_geometry
     snapshot_every: int | None = None  # steps: also keep OUT/snapshots/step_XXXXXX.safetensors (weights)
     cache: str | None = None        # feature pool folder (default OUT/cache); runs may share one
     checkpoint_every: int = 25      # steps
