@@ -180,6 +180,21 @@ def test_invariance_table_finds_a_pose_dependent_enhancer(photo_dir, tmp_path):
     assert again["methods"]["orb"]["mma"] == res["methods"]["orb"]["mma"]  # the cached raw features
 
 
+def test_frame_dependence_is_zero_for_the_identity_and_not_for_the_shipped_orb_weights(photo_dir):
+    from descpp import Enhancer
+    from descpp.data.images import list_images, read_image
+    from descpp.eval.invariance import frame_dependence
+    from descpp.features import extract
+
+    feats = extract(read_image(list_images(photo_dir)[0]), "orb", n_features=800)
+    rng = np.random.default_rng(0)
+    assert frame_dependence(Enhancer("orb", weights=None, device="cpu", dtype="fp32"), feats, rng) == 0.0
+    shipped = frame_dependence(Enhancer("orb", device="cpu", dtype="fp32"), feats, rng)
+    assert 0.02 < shipped < 0.5  # the shipped ORB weights read the absolute keypoint frame
+    sift = extract(read_image(list_images(photo_dir)[0]), "sift-opencv")
+    assert frame_dependence(Enhancer("sift", weights=None, device="cpu", dtype="fp32"), sift, rng) < 1e-6
+
+
 def test_eval_invariance_command(photo_dir, tmp_path):
     from descpp.cli import main
 

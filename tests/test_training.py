@@ -258,10 +258,9 @@ def test_geometry_jitter_is_a_similarity_of_the_keypoint_frame(preset):
     """Relative geometry survives the jitter (distance ratios, orientation differences, scale ratios)
     and orientations stay in the extractor's range; the absolute values change."""
     from descpp.config import get_config
-    from descpp.train.objective import jitter_geometry
+    from descpp.inputs import jitter_geometry, prepare_inputs
 
     from .conftest import random_features
-    from descpp.inputs import prepare_inputs
 
     cfg = get_config(preset)
     _, geo, _ = prepare_inputs(cfg, random_features(200, preset))

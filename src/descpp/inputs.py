@@ -102,3 +102,25 @@ def as_numpy(x: Any, name: str) -> np.ndarray:
     if np.issubdtype(arr.dtype, np.floating) and not np.isfinite(arr).all():
         raise ValueError(f"features[{name!r}] contains NaN or inf")
     return arr
+
+
+def jitter_geometry(geo: np.ndarray, config, rng: np.random.Generator) -> np.ndarray:
+    """The geometry inputs (N, G) of one view under a random similarity of the keypoint frame:
+    positions rotated about the image centre by theta (uniform over the circle), scaled by s
+    (log-uniform in [1/1.5, 1.5]) and shifted by up to 0.1; ``scale`` columns times s,
+    ``orientation`` columns plus theta (wrapped as the preset's extractor gives them: ORB [0, 2 pi),
+    SIFT [-pi, pi)). The image content stays as it is, so a network that reads absolute position,
+    orientation or scale sees the same keypoints under other coordinates: training on it teaches
+    that they carry no information (ORB and SIFT are invariant to them by construction)."""
+    theta = rng.uniform(-np.pi, np.pi)
+    s = float(np.exp(rng.uniform(-np.log(1.5), np.log(1.5))))
+    c, si = np.cos(theta), np.sin(theta)
+    out = geo.copy()
+    out[:, :2] = s * geo[:, :2] @ np.array([[c, si], [-si, c]], np.float32) + rng.uniform(-0.1, 0.1, 2)
+    for j, name in enumerate(config.geometry[2:], start=2):
+        if name == "scale":
+            out[:, j] = geo[:, j] * s
+        elif name == "orientation":
+            low = 0.0 if config.preset == "orb" else -np.pi
+            out[:, j] = np.mod(geo[:, j] + theta - low, 2 * np.pi) + low
+    return out.astype(np.float32)

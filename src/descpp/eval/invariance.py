@@ -16,6 +16,7 @@ import numpy as np
 
 from ..data.augment import orbit_homography, photometric, warp_image
 from ..data.images import limit_side, list_images, read_image
+from ..inputs import jitter_geometry
 from ..matching import match
 from ..methods import Method, parse_method
 from .hpatches import THRESHOLDS, FeatureCache, pair_accuracy
@@ -95,6 +96,7 @@ def evaluate_invariance(images, methods: list[Method], changes=DEFAULT_CHANGES, 
     built = {m.name: m.build() for m in methods}
     per = {m.name: np.zeros((len(changes), len(THRESHOLDS))) for m in methods}
     n_matches = {m.name: np.zeros(len(changes)) for m in methods}
+    frame = {m.name: [] for m in methods if m.enhanced}
     for j, path in enumerate(tqdm(paths, desc="invariance", disable=not progress)):
         img = limit_side(read_image(path), max_side)
         rng = np.random.default_rng([seed, j])
@@ -112,6 +114,9 @@ def evaluate_invariance(images, methods: list[Method], changes=DEFAULT_CHANGES, 
                 raw = raw_of_image[shared, name]
                 return raw if enhancer is None else enhancer.enhance(raw)
             ref = features("ref", img)
+            if hasattr(enhancer, "run"):  # a network (not just any object with .enhance)
+                frame[m.name].append(frame_dependence(enhancer, raw_of_image[shared, "ref"],
+                                                      np.random.default_rng([seed, j, 1])))
             for r, (change, (view, H)) in enumerate(zip(changes, views)):
                 other = features(change.label.replace(" ", "_"), view)
                 _, idxs = match(ref["descriptors"], other["descriptors"])
@@ -130,8 +135,29 @@ def evaluate_invariance(images, methods: list[Method], changes=DEFAULT_CHANGES, 
             base = next(o for o in methods if not o.enhanced and o.extractor_name == m.extractor_name)
             entry["baseline"] = base.name
             entry["delta3"] = (mma[:, i3] - per[base.name][:, i3] / len(paths)).tolist()
+            entry["frame_dependence"] = float(np.mean(frame[m.name])) if frame[m.name] else None
         results["methods"][m.name] = entry
     return results
+
+
+def frame_dependence(enhancer, features: dict, rng: np.random.Generator, trials: int = 2) -> float:
+    """How much ``enhancer``'s output depends on the keypoint frame alone: the same image's
+    features, their geometry inputs moved by a random similarity (:func:`~descpp.inputs.jitter_geometry`;
+    the image, the descriptors and the Z-order unchanged). Binary presets: the fraction of output
+    bits that flip; float presets: 1 - the mean cosine. 0 for raw descriptors, which do not see the
+    frame; everything above 0 differs between two views of a scene for no reason in the scene."""
+    desc, geo, _ = enhancer.prepare(features)
+    if len(desc) == 0:
+        return 0.0
+    base = enhancer.run(desc, geo)
+    values = []
+    for _ in range(trials):
+        moved = enhancer.run(desc, jitter_geometry(geo, enhancer.config, rng))
+        if enhancer.config.binary:
+            values.append(float(((base > 0) != (moved > 0)).mean()))
+        else:
+            values.append(float(1.0 - (base * moved).sum(1).mean()))
+    return float(np.mean(values))
 
 
 def worst_delta(results: dict, method: str) -> float:
@@ -153,6 +179,9 @@ def markdown_table(results: dict, t: int = 3) -> str:
             cells.append(f"{v:.3f}" if not e["enhanced"] else
                          f"{v:.3f} ({e['delta3'][r]:+.3f})" if t == 3 else f"{v:.3f}")
         lines.append(f"| {row['label']} | " + " | ".join(cells) + " |")
+    lines.append("| output change when only the keypoint frame moves | " + " | ".join(
+        "0" if not results["methods"][n]["enhanced"] else "-" if results["methods"][n].get("frame_dependence") is None
+        else f"{results['methods'][n]['frame_dependence']:.4f}" for n in names) + " |")
     return "\n".join(lines)
 
 

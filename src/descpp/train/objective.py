@@ -5,10 +5,9 @@ from __future__ import annotations
 import time
 from contextlib import nullcontext
 
-import numpy as np
 import torch
 
-from ..inputs import prepare_inputs
+from ..inputs import jitter_geometry, prepare_inputs
 from ..model.descpp import straight_through_sign
 from .loss import booster_terms, make_labels, pair_ap, pair_nce, unmatched_nce
 
@@ -17,34 +16,13 @@ from .loss import booster_terms, make_labels, pair_ap, pair_nce, unmatched_nce
 STAT_KEYS = ("ap", "ap_orig", "boost", "nce", "ap_sign", "unmatched")
 
 
-def jitter_geometry(geo: np.ndarray, config, rng: np.random.Generator) -> np.ndarray:
-    """The geometry inputs (N, G) of one view under a random similarity of the keypoint frame:
-    positions rotated about the image centre by theta (uniform over the circle), scaled by s
-    (log-uniform in [1/1.5, 1.5]) and shifted by up to 0.1; ``scale`` columns times s,
-    ``orientation`` columns plus theta (wrapped as the preset's extractor gives them: ORB [0, 2 pi),
-    SIFT [-pi, pi)). The image content stays as it is, so a network that reads absolute position,
-    orientation or scale sees the same keypoints under other coordinates: training on it teaches
-    that they carry no information (ORB and SIFT are invariant to them by construction)."""
-    theta = rng.uniform(-np.pi, np.pi)
-    s = float(np.exp(rng.uniform(-np.log(1.5), np.log(1.5))))
-    c, si = np.cos(theta), np.sin(theta)
-    out = geo.copy()
-    out[:, :2] = s * geo[:, :2] @ np.array([[c, si], [-si, c]], np.float32) + rng.uniform(-0.1, 0.1, 2)
-    for j, name in enumerate(config.geometry[2:], start=2):
-        if name == "scale":
-            out[:, j] = geo[:, j] * s
-        elif name == "orientation":
-            low = 0.0 if config.preset == "orb" else -np.pi
-            out[:, j] = np.mod(geo[:, j] + theta - low, 2 * np.pi) + low
-    return out.astype(np.float32)
-
-
-def pair_inputs(pair, config, rng: np.random.Generator | None = None):
+def pair_inputs(pair, config, rng=None):
     """Network inputs of both views in Z-order and the labels of both directions.
 
     Returns ``((desc_a, geo_a), (desc_b, geo_b), labels_ab, labels_ba)``: (N, D) / (N, G) float
     tensors and :class:`~descpp.train.loss.Labels` with anchors in the Z-ordered rows. With ``rng``
-    each view's geometry inputs are jittered independently (:func:`jitter_geometry`); the labels,
+    (a numpy Generator) each view's geometry inputs are jittered independently
+    (:func:`descpp.inputs.jitter_geometry`); the labels,
     which come from the keypoints themselves, are not.
     """
     da, ga, pa = prepare_inputs(config, pair.feats_a)
