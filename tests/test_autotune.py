@@ -2,7 +2,6 @@
 import json
 
 import pytest
-import torch
 
 from descpp import autotune
 from descpp.api import Enhancer
