@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from descpp.slam.orbslam2 import LOST, NOT_INITIALIZED, OK, ORBSLAM2Settings, read_frame_log, write_settings
 
@@ -101,8 +102,16 @@ def test_evaluation_around_the_binary(room, tmp_path):
     assert not raw["reliable"] and raw["failed_runs"] == 2        # 92.5 % tracked < 95 %
     assert enh["tmp_mean"] == 250 and raw["tmp_mean"] == 200
     assert enh["time_per_frame_ms"] == {"extract": 20.0, "enhance": 7.0, "track": 33.0}
-    assert (tmp_path / "work" / "model_orb_descpp.pt").is_file()  # the shipped ORB weights, exported for the kit
+    assert (tmp_path / "work" / "model_orb_descpp_fp32.pt").is_file()  # the shipped ORB weights, exported for the kit
+    assert res["dtype"] == "fp32" and res["methods"]["orb+descpp"]["tmp_mean"] == 250
     assert "FAILED" in summary_table(res) and "extract / enhance / track" in summary_table(res)
+    int8 = evaluate_orbslam2([str(room)], ["orb+descpp"], {"orb+descpp": voc}, fake, tmp_path / "w8", runs=1,
+                             progress=False, dtype="int8")
+    exported = torch.jit.load(str(tmp_path / "w8" / "model_orb_descpp_int8.pt"))
+    assert int8["dtype"] == "int8" and any("quantized" in str(n.kind()) for n in exported.inlined_graph.nodes())
+    with pytest.raises(ValueError, match="fp32 or int8"):
+        evaluate_orbslam2([str(room)], ["orb+descpp"], {"orb+descpp": voc}, fake, tmp_path / "w9", dtype="bf16",
+                          progress=False)
     with pytest.raises(ValueError, match="no vocabulary"):
         evaluate_orbslam2([str(room)], ["orb"], {}, fake, tmp_path / "w2", progress=False)
     with pytest.raises(ValueError, match="not 'orb'"):
