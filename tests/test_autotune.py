@@ -66,13 +66,26 @@ def test_auto_takes_int8_when_faster_and_accurate(home, monkeypatch):
     assert Enhancer("orb", device="cpu").dtype == "fp32"
 
 
-def test_real_measurement_times_the_network_it_is_given():
-    """The timer runs the forward it claims to: 40x the keypoints takes clearly longer, in both dtypes."""
-    model = Enhancer("sift", weights=None, device="cpu", dtype="fp32").model
-    for dtype in ("fp32", "bf16"):
-        small = min(autotune.time_forward(model, dtype, 50, repeats=1) for _ in range(3))
-        large = min(autotune.time_forward(model, dtype, 2000, repeats=1) for _ in range(3))
-        assert large > 3 * small, (dtype, small, large)
+def test_the_timer_runs_the_network_it_is_given_on_n_keypoints_in_the_dtype():
+    """time_forward calls the model (a warm-up plus ``repeats`` times) on (1, n, D) / (1, n, G)
+    inputs of the preset's kind, under bf16 autocast exactly when asked."""
+    import torch
+
+    model = Enhancer("orb", weights=None, device="cpu", dtype="fp32").model
+    calls = []
+
+    class Recording(torch.nn.Module):
+        config = model.config
+
+        def forward(self, d, k):
+            calls.append((tuple(d.shape), tuple(k.shape), torch.is_autocast_enabled("cpu"),
+                          bool(((d == 1) | (d == -1)).all())))
+            return model(d, k)
+
+    for dtype, autocast in (("fp32", False), ("bf16", True)):
+        calls.clear()
+        assert autotune.time_forward(Recording(), dtype, 37, repeats=2) >= 0
+        assert calls == [((1, 37, 256), (1, 37, 4), autocast, True)] * 3
 
 
 def test_explicit_dtype_is_kept(home, monkeypatch):
