@@ -120,15 +120,9 @@ def measure(model, dtypes=("fp32", "bf16"), quantized=None) -> dict[str, float]:
 
 def choose_dtype(model, device: torch.device, allow_int8: bool = True) -> tuple[str, object | None]:
     """The dtype for ``model`` on ``device`` (see the module docstring) and, when it is int8, the
-    quantised network (else None)."""
+    quantised network (else None). With the timings cached, int8 is quantised and checked for
+    agreement only when it is the fastest candidate."""
     allowed = [dt for dt in candidates(device) if allow_int8 or dt != "int8"]
-    quantized = None
-    if "int8" in allowed:
-        from .model.quantized import quantize_int8
-
-        quantized = quantize_int8(model)
-        if not int8_accurate(model, quantized):
-            allowed.remove("int8")
     if allowed == ["fp32"]:
         return "fp32", None
     key = cache_key(model.config.preset)
@@ -138,7 +132,17 @@ def choose_dtype(model, device: torch.device, allow_int8: bool = True) -> tuple[
     except (OSError, ValueError):
         known = {}
     seconds = known.get(key, {}).get("seconds", {})
+    quantized = None
     if not all(isinstance(seconds.get(dt), (int, float)) for dt in allowed):
+        if "int8" in allowed:  # an int8 network that disagrees is not worth timing
+            from .model.quantized import quantize_int8
+
+            quantized = quantize_int8(model)
+            if not int8_accurate(model, quantized):
+                allowed.remove("int8")
+                quantized = None
+        if allowed == ["fp32"]:
+            return "fp32", None
         seconds = {**seconds, **measure(model, tuple(allowed), quantized)}
         known[key] = {"seconds": seconds, "sizes": list(SIZES)}
         try:
@@ -148,5 +152,13 @@ def choose_dtype(model, device: torch.device, allow_int8: bool = True) -> tuple[
             tmp.replace(path)
         except OSError:
             pass  # a read-only cache only costs the measurement next time
-    choice = min(allowed, key=lambda dt: seconds[dt])
-    return choice, quantized if choice == "int8" else None
+    for choice in sorted(allowed, key=lambda dt: seconds[dt]):  # fp32 is always among them
+        if choice != "int8":
+            return choice, None
+        if quantized is None:
+            from .model.quantized import quantize_int8
+
+            quantized = quantize_int8(model)
+            if not int8_accurate(model, quantized):
+                continue
+        return "int8", quantized
