@@ -195,6 +195,22 @@ def test_frame_dependence_is_zero_for_the_identity_and_not_for_the_shipped_orb_w
     assert frame_dependence(Enhancer("sift", weights=None, device="cpu", dtype="fp32"), sift, rng) < 1e-6
 
 
+def test_order_dependence_is_zero_for_the_identity_and_not_for_the_shipped_orb_weights(photo_dir):
+    from descpp import Enhancer
+    from descpp.data.images import list_images, read_image
+    from descpp.eval.invariance import order_dependence
+    from descpp.features import extract
+
+    feats = extract(read_image(list_images(photo_dir)[0]), "orb", n_features=800)
+    rng = np.random.default_rng(0)
+    # a network that reads each row alone would give 0 here too: the identity is such a network
+    assert order_dependence(Enhancer("orb", weights=None, device="cpu", dtype="fp32"), feats, rng) == 0.0
+    shipped = order_dependence(Enhancer("orb", device="cpu", dtype="fp32"), feats, rng)
+    assert 0.01 < shipped < 0.5  # the Mamba scan reads the keypoints before each one in the sequence
+    none = {k: v[:0] if k != "image_size" else v for k, v in feats.items()}
+    assert order_dependence(Enhancer("orb", device="cpu", dtype="fp32"), none, rng) == 0.0
+
+
 def test_eval_invariance_command(photo_dir, tmp_path):
     from descpp.cli import main
 

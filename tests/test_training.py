@@ -280,12 +280,49 @@ def test_geometry_jitter_is_a_similarity_of_the_keypoint_frame(preset):
     np.testing.assert_array_equal(out, jitter_geometry(geo, cfg, np.random.default_rng(5)))
 
 
-def test_training_with_geometry_jitter_resumes_bit_for_bit(photo_dir, tmp_path):
-    straight = Trainer(_cfg(photo_dir, tmp_path / "a", max_steps=3, geometry_jitter=True))
+def test_jittered_zorder_reorders_rows_and_the_labels_follow_them(photo_dir, tmp_path):
+    """Order jitter permutes each view's rows (another order than Z-order) and nothing else: the
+    same keypoints with the same descriptors and geometry, and the labels pair up the same
+    keypoints of the two views as without it."""
+    from descpp.config import get_config
+    from descpp.inputs import jittered_zorder, prepare_inputs, reorder_rows
+    from descpp.train.objective import pair_inputs
+    from descpp.train.trainer import make_dataset
+
+    from .conftest import random_features
+
+    feats = random_features(300, "orb")
+    order = jittered_zorder(feats["keypoints"], np.random.default_rng(1))
+    assert sorted(order.tolist()) == list(range(300))
+    desc, geo, perm = prepare_inputs(get_config("orb"), feats)
+    assert not np.array_equal(order, perm)
+    d2, g2, p2 = reorder_rows(desc, geo, perm, feats["keypoints"], np.random.default_rng(1))
+    np.testing.assert_array_equal(p2, order)
+    inv = np.argsort(perm)
+    np.testing.assert_array_equal(d2, desc[inv][order])
+    np.testing.assert_array_equal(g2, geo[inv][order])
+    assert len(jittered_zorder(np.zeros((0, 2)), np.random.default_rng(0))) == 0
+
+    dataset, _ = make_dataset(_cfg(photo_dir, tmp_path), tmp_path / "cache")
+    pair = dataset.get(0)
+    plain = pair_inputs(pair, get_config("orb"))
+    moved = pair_inputs(pair, get_config("orb"), order_rng=np.random.default_rng(3))
+
+    def matched(views):  # {(raw bits of the anchor, raw bits of each positive)} of direction a -> b
+        (da, _), (db, _), lab, _ = views
+        return {(tuple(da[a].tolist()), tuple(db[j].tolist()))
+                for a, row in zip(lab.anchors.tolist(), lab.pos) for j in row.nonzero().flatten().tolist()}
+    assert len(matched(plain)) > 0 and matched(moved) == matched(plain)
+    assert not torch.equal(moved[0][0], plain[0][0])  # the rows did move
+
+
+@pytest.mark.parametrize("jitter", ["geometry_jitter", "order_jitter"])
+def test_training_with_jitter_resumes_bit_for_bit(photo_dir, tmp_path, jitter):
+    straight = Trainer(_cfg(photo_dir, tmp_path / "a", max_steps=3, **{jitter: True}))
     straight.fit()
-    first = Trainer(_cfg(photo_dir, tmp_path / "b", max_steps=2, geometry_jitter=True))
+    first = Trainer(_cfg(photo_dir, tmp_path / "b", max_steps=2, **{jitter: True}))
     first.fit()
-    resumed = Trainer(_cfg(photo_dir, tmp_path / "b", max_steps=3, geometry_jitter=True))
+    resumed = Trainer(_cfg(photo_dir, tmp_path / "b", max_steps=3, **{jitter: True}))
     resumed.fit(resume=True)
     for (k, a), (_, b) in zip(straight.model.state_dict().items(), resumed.model.state_dict().items()):
         assert torch.equal(a, b), k

@@ -11,7 +11,7 @@ import torch
 
 from .binary import unpack_bits
 from .config import ModelConfig
-from .zorder import zorder_permutation
+from .zorder import inverse_permutation, zorder_permutation
 
 
 def normalize_keypoints(xy: np.ndarray, image_size) -> np.ndarray:
@@ -124,3 +124,29 @@ def jitter_geometry(geo: np.ndarray, config, rng: np.random.Generator) -> np.nda
             low = 0.0 if config.preset == "orb" else -np.pi
             out[:, j] = np.mod(geo[:, j] + theta - low, 2 * np.pi) + low
     return out.astype(np.float32)
+
+
+def jittered_zorder(xy: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """The Z-order permutation (N,) of keypoints ``xy`` (N, 2, pixels) after a random similarity
+    of the pixel frame: rotation uniform over the circle, scale log-uniform in [1/2, 2], a shift
+    of up to a pixel. It is an order another view of the same keypoints can have: Morton order
+    follows the pixel grid, so a camera roll or zoom reorders the sequence, and even a shift of
+    one pixel moves keypoints across cells of the grid."""
+    xy = np.asarray(xy, dtype=np.float64)
+    if len(xy) == 0:
+        return np.zeros(0, np.int64)
+    theta = rng.uniform(-np.pi, np.pi)
+    s = float(np.exp(rng.uniform(-np.log(2.0), np.log(2.0))))
+    c, si = np.cos(theta), np.sin(theta)
+    moved = s * (xy - xy.mean(0)) @ np.array([[c, si], [-si, c]]) + rng.uniform(0.0, 1.0, 2)
+    return zorder_permutation(moved - moved.min(0))
+
+
+def reorder_rows(desc: np.ndarray, geo: np.ndarray, perm: np.ndarray, xy: np.ndarray,
+                 rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`prepare_inputs`' ``(desc, geo, perm)`` with the rows in :func:`jittered_zorder` of
+    the keypoints ``xy`` (N, 2) instead of their Z-order: ``(desc', geo', perm')``, again with
+    ``rows = original[perm']``."""
+    order = jittered_zorder(xy, rng)
+    rows = inverse_permutation(perm)[order]
+    return desc[rows], geo[rows], order

@@ -16,7 +16,8 @@ import numpy as np
 
 from ..data.augment import orbit_homography, photometric, warp_image
 from ..data.images import limit_side, list_images, read_image
-from ..inputs import jitter_geometry
+from ..inputs import jitter_geometry, reorder_rows
+from ..zorder import inverse_permutation
 from ..matching import match
 from ..methods import Method, parse_method
 from .hpatches import THRESHOLDS, FeatureCache, pair_accuracy
@@ -97,6 +98,7 @@ def evaluate_invariance(images, methods: list[Method], changes=DEFAULT_CHANGES, 
     per = {m.name: np.zeros((len(changes), len(THRESHOLDS))) for m in methods}
     n_matches = {m.name: np.zeros(len(changes)) for m in methods}
     frame = {m.name: [] for m in methods if m.enhanced}
+    order = {m.name: [] for m in methods if m.enhanced}
     for j, path in enumerate(tqdm(paths, desc="invariance", disable=not progress)):
         img = limit_side(read_image(path), max_side)
         rng = np.random.default_rng([seed, j])
@@ -115,8 +117,9 @@ def evaluate_invariance(images, methods: list[Method], changes=DEFAULT_CHANGES, 
                 return raw if enhancer is None else enhancer.enhance(raw)
             ref = features("ref", img)
             if hasattr(enhancer, "run"):  # a network (not just any object with .enhance)
-                frame[m.name].append(frame_dependence(enhancer, raw_of_image[shared, "ref"],
-                                                      np.random.default_rng([seed, j, 1])))
+                raw = raw_of_image[shared, "ref"]
+                frame[m.name].append(frame_dependence(enhancer, raw, np.random.default_rng([seed, j, 1])))
+                order[m.name].append(order_dependence(enhancer, raw, np.random.default_rng([seed, j, 2])))
             for r, (change, (view, H)) in enumerate(zip(changes, views)):
                 other = features(change.label.replace(" ", "_"), view)
                 _, idxs = match(ref["descriptors"], other["descriptors"])
@@ -136,27 +139,49 @@ def evaluate_invariance(images, methods: list[Method], changes=DEFAULT_CHANGES, 
             entry["baseline"] = base.name
             entry["delta3"] = (mma[:, i3] - per[base.name][:, i3] / len(paths)).tolist()
             entry["frame_dependence"] = float(np.mean(frame[m.name])) if frame[m.name] else None
+            entry["order_dependence"] = float(np.mean(order[m.name])) if order[m.name] else None
         results["methods"][m.name] = entry
     return results
+
+
+def output_change(config, base: np.ndarray, other: np.ndarray) -> float:
+    """How far two outputs (N, D) of the network for the same keypoints differ: binary presets the
+    fraction of output bits that differ, float presets 1 - the mean cosine."""
+    if config.binary:
+        return float(((base > 0) != (other > 0)).mean())
+    return float(1.0 - (base * other).sum(1).mean())
 
 
 def frame_dependence(enhancer, features: dict, rng: np.random.Generator, trials: int = 2) -> float:
     """How much ``enhancer``'s output depends on the keypoint frame alone: the same image's
     features, their geometry inputs moved by a random similarity (:func:`~descpp.inputs.jitter_geometry`;
-    the image, the descriptors and the Z-order unchanged). Binary presets: the fraction of output
-    bits that flip; float presets: 1 - the mean cosine. 0 for raw descriptors, which do not see the
-    frame; everything above 0 differs between two views of a scene for no reason in the scene."""
+    the image, the descriptors and the Z-order unchanged), as :func:`output_change`. 0 for raw
+    descriptors, which do not see the frame; everything above 0 differs between two views of a
+    scene for no reason in the scene."""
     desc, geo, _ = enhancer.prepare(features)
     if len(desc) == 0:
         return 0.0
     base = enhancer.run(desc, geo)
+    return float(np.mean([output_change(enhancer.config, base, enhancer.run(desc, jitter_geometry(geo, enhancer.config, rng)))
+                          for _ in range(trials)]))
+
+
+def order_dependence(enhancer, features: dict, rng: np.random.Generator, trials: int = 2) -> float:
+    """How much ``enhancer``'s output depends on the order of the keypoint sequence alone: the same
+    features and geometry inputs, the rows in the Z-order of a randomly moved pixel frame
+    (:func:`~descpp.inputs.jittered_zorder`: the order another view of the scene may give them),
+    as :func:`output_change` with the rows matched up again. 0 for a network that reads every
+    keypoint on its own; the causal Mamba scan reads the keypoints before it in the sequence."""
+    desc, geo, perm = enhancer.prepare(features)
+    if len(desc) == 0:
+        return 0.0
+    base = enhancer.run(desc, geo)
+    xy = np.asarray(features["keypoints"], np.float64)
     values = []
     for _ in range(trials):
-        moved = enhancer.run(desc, jitter_geometry(geo, enhancer.config, rng))
-        if enhancer.config.binary:
-            values.append(float(((base > 0) != (moved > 0)).mean()))
-        else:
-            values.append(float(1.0 - (base * moved).sum(1).mean()))
+        d, g, order = reorder_rows(desc, geo, perm, xy, rng)
+        back = inverse_permutation(order)[perm]  # row i of the Z-ordered inputs is row back[i] here
+        values.append(output_change(enhancer.config, base, enhancer.run(d, g)[back]))
     return float(np.mean(values))
 
 
@@ -179,9 +204,10 @@ def markdown_table(results: dict, t: int = 3) -> str:
             cells.append(f"{v:.3f}" if not e["enhanced"] else
                          f"{v:.3f} ({e['delta3'][r]:+.3f})" if t == 3 else f"{v:.3f}")
         lines.append(f"| {row['label']} | " + " | ".join(cells) + " |")
-    lines.append("| output change when only the keypoint frame moves | " + " | ".join(
-        "0" if not results["methods"][n]["enhanced"] else "-" if results["methods"][n].get("frame_dependence") is None
-        else f"{results['methods'][n]['frame_dependence']:.4f}" for n in names) + " |")
+    for key, label in (("frame_dependence", "the keypoint frame moves"), ("order_dependence", "the sequence order changes")):
+        lines.append(f"| output change when only {label} | " + " | ".join(
+            "0" if not results["methods"][n]["enhanced"] else "-" if results["methods"][n].get(key) is None
+            else f"{results['methods'][n][key]:.4f}" for n in names) + " |")
     return "\n".join(lines)
 
 

@@ -48,7 +48,9 @@ class TrainConfig:
     max_tilt_deg: float = 70.0      # orbit: out-of-plane tilt drawn in [0, this]
     clean_reference: bool = False   # homography data: photometric change on view B only
     geometry_jitter: bool = False   # each view's geometry inputs under a random similarity (rotation,
-                                    # scale, shift) of the keypoint frame: see objective.jitter_geometry
+                                    # scale, shift) of the keypoint frame: inputs.jitter_geometry
+    order_jitter: bool = False      # each view's rows in the Z-order of a randomly moved pixel frame
+                                    # (roll, zoom, shift), as real views order them: inputs.jittered_zorder
     snapshot_every: int | None = None  # steps: also keep OUT/snapshots/step_XXXXXX.safetensors (weights)
     cache: str | None = None        # feature pool folder (default OUT/cache); runs may share one
     checkpoint_every: int = 25      # steps

@@ -7,7 +7,7 @@ from contextlib import nullcontext
 
 import torch
 
-from ..inputs import jitter_geometry, prepare_inputs
+from ..inputs import jitter_geometry, prepare_inputs, reorder_rows
 from ..model.descpp import straight_through_sign
 from .loss import booster_terms, make_labels, pair_ap, pair_nce, unmatched_nce
 
@@ -16,17 +16,22 @@ from .loss import booster_terms, make_labels, pair_ap, pair_nce, unmatched_nce
 STAT_KEYS = ("ap", "ap_orig", "boost", "nce", "ap_sign", "unmatched")
 
 
-def pair_inputs(pair, config, rng=None):
+def pair_inputs(pair, config, rng=None, order_rng=None):
     """Network inputs of both views in Z-order and the labels of both directions.
 
     Returns ``((desc_a, geo_a), (desc_b, geo_b), labels_ab, labels_ba)``: (N, D) / (N, G) float
     tensors and :class:`~descpp.train.loss.Labels` with anchors in the Z-ordered rows. With ``rng``
     (a numpy Generator) each view's geometry inputs are jittered independently
-    (:func:`descpp.inputs.jitter_geometry`); the labels,
-    which come from the keypoints themselves, are not.
+    (:func:`descpp.inputs.jitter_geometry`); with ``order_rng`` each view's rows are in the
+    Z-order of an independently moved pixel frame (:func:`descpp.inputs.jittered_zorder`), as
+    two views of a scene order their keypoints differently. The labels, which come from the
+    keypoints themselves, follow the rows.
     """
     da, ga, pa = prepare_inputs(config, pair.feats_a)
     db, gb, pb = prepare_inputs(config, pair.feats_b)
+    if order_rng is not None:
+        da, ga, pa = reorder_rows(da, ga, pa, pair.feats_a["keypoints"], order_rng)
+        db, gb, pb = reorder_rows(db, gb, pb, pair.feats_b["keypoints"], order_rng)
     if rng is not None:
         ga, gb = jitter_geometry(ga, config, rng), jitter_geometry(gb, config, rng)
     wab, vab = pair.warp_ab()

@@ -32,8 +32,9 @@ def validate_enhancer(enhancer, cfg, out: Path) -> dict:
     The benchmark is written once to ``out/val_hpatches`` and raw features are cached under
     ``out/val_cache``. Returns ``val_mma{3,5}_{overall,illumination,viewpoint}_{raw,enh}``,
     ``val_rg{3,5}_<split>`` (in %; None for a split without pairs), with ``cfg.val_invariance``
-    ``val_inv_delta3`` (per row), ``val_inv_worst3`` and ``val_frame_dependence`` (see
-    :func:`~descpp.eval.invariance.frame_dependence`), and ``val_eligible``.
+    ``val_inv_delta3`` (per row), ``val_inv_worst3``, ``val_frame_dependence`` and
+    ``val_order_dependence`` (see :func:`~descpp.eval.invariance.frame_dependence` and
+    :func:`~descpp.eval.invariance.order_dependence`), and ``val_eligible``.
     """
     from ..data.hpatches import synthesize
     from ..eval.hpatches import SPLITS, evaluate
@@ -68,6 +69,7 @@ def validate_enhancer(enhancer, cfg, out: Path) -> dict:
         record["val_inv_delta3"] = inv["methods"][f"{ext}+descpp"]["delta3"]
         record["val_inv_worst3"] = worst_delta(inv, f"{ext}+descpp")
         record["val_frame_dependence"] = inv["methods"][f"{ext}+descpp"]["frame_dependence"]
+        record["val_order_dependence"] = inv["methods"][f"{ext}+descpp"]["order_dependence"]
     record["val_eligible"] = eligible(record)
     return record
 
