@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from descpp.api import Enhancer
-from descpp.bench import paired_ratio, time_in_turns
+from descpp.bench import GEMM_KEY, paired_ratio, size_scaling, time_in_turns
 from descpp.cli import main
 
 
@@ -33,6 +33,10 @@ def test_bench_json_schema(tmp_path, capsys):
     assert {p["dtype"] for p in res["pipeline"]} == {Enhancer("orb", weights=None).dtype}
     assert (tmp_path / "b.png").stat().st_size > 1000
     assert "| mamba-afts | fp32 |" in (tmp_path / "b.md").read_text()
+    assert {(sc["block"], sc["dtype"]) for sc in res["scaling"]} == {(b, d) for b in ("mamba-afts", "transformer", "aft")
+                                                                      for d in ("fp32", "bf16", "int8")}
+    assert all(sc["from_n"] == 16 and sc["to_n"] == 32 and sc["drift_corrected"] > 0 for sc in res["scaling"])
+    assert "N=32 / N=16, mamba-afts int8:" in (tmp_path / "b.md").read_text()
     by_key = {(r["block"], r["dtype"], r["n"]): r for r in rows}
     for r in rows:  # every block's ratio is to the AFT block of the same dtype and size
         assert r["ratio_to_aft"] > 0
@@ -68,14 +72,21 @@ def test_a_slower_call_has_a_ratio_above_one():
         paired_ratio([1.0], [1.0, 2.0])
 
 
-def test_train_throughput_scales_with_the_batch():
-    """A step of 4 pairs does 4 pairs' work: about twice the time of a step of 2, the same pairs/s."""
-    from descpp.train.throughput import train_throughput
+def test_train_throughput_steps_do_a_batch_of_pairs(monkeypatch):
+    """A timed step of 4 pairs runs the objective on 4 pairs (counted, not timed: a ratio of times
+    fails on a shared machine), and pairs/s is the batch over the step's seconds."""
+    from descpp.train import throughput
 
-    small = train_throughput("orb", n=64, batch=2, repeats=3)
-    large = train_throughput("orb", n=64, batch=4, repeats=3)
-    assert small["pairs_per_s"] == pytest.approx(2 / small["step_s"])
-    assert 1.3 < large["step_s"] / small["step_s"] < 3.0
+    calls = []
+    real = throughput.pair_objective
+
+    def counted(model, views, cfg, device, timings=None):
+        calls.append(len(views[0][0]))
+        return real(model, views, cfg, device, timings)
+    monkeypatch.setattr(throughput, "pair_objective", counted)
+    res = throughput.train_throughput("orb", n=64, batch=4, repeats=3)
+    assert calls == [64] * 4 * (3 + 1)  # a warm-up step, then 3 timed ones
+    assert res["pairs_per_s"] == pytest.approx(4 / res["step_s"])
 
 
 def test_synthetic_views_have_their_correspondences():
@@ -87,3 +98,17 @@ def test_synthetic_views_have_their_correspondences():
     (_, _), (_, _), lab_ab, lab_ba = synthetic_views(get_config("orb"), 50, np.random.default_rng(1))
     assert len(lab_ab.anchors) == 50 and len(lab_ba.anchors) == 50
     assert (lab_ab.pos.sum(1) >= 1).all()
+
+
+def test_size_scaling_takes_the_machine_drift_out_with_the_probe():
+    """A block doing 8x the work at the larger N on a machine that ran twice as slow meanwhile: the
+    ratio of medians says 16, the probe timed in the same turns (fixed work, 2x slower) brings it
+    back to 8; without a probe there is no correction."""
+    turns = {("net", "fp32", 1000): [10.0, 11.0, 9.0], ("net", "fp32", 8000): [160.0, 176.0, 144.0],
+             (GEMM_KEY, 1000): [1.0, 1.1, 0.9], (GEMM_KEY, 8000): [2.0, 2.2, 1.8]}
+    (sc,) = size_scaling(turns, [("net", "fp32")], [8000, 1000])
+    assert (sc["from_n"], sc["to_n"]) == (1000, 8000)
+    assert sc["ratio"] == pytest.approx(16.0)
+    assert sc["drift_corrected"] == pytest.approx(8.0)
+    del turns[GEMM_KEY, 8000]
+    assert size_scaling(turns, [("net", "fp32")], [1000, 8000])[0]["drift_corrected"] is None

@@ -135,6 +135,7 @@ def run_benchmark(preset: str = "orb", blocks=BLOCKS, sizes=(500, 1000, 2000, 40
         raise ValueError("int8 networks are not compiled: drop --compile or the int8 dtype")
     results = []
     gemm_tflops: dict = {}
+    turns: dict = {}  # (block, dtype, n) -> ms of every turn; (GEMM_KEY, n) -> the probe's
     models = {b: load_model(preset, block=b).to(device).eval() for b in blocks}
     nets = {(b, dt): (quantize_int8(m) if dt == "int8" else compile_model(m, device) if compile else m)
             for b, m in models.items() for dt in dtypes}
@@ -159,6 +160,9 @@ def run_benchmark(preset: str = "orb", blocks=BLOCKS, sizes=(500, 1000, 2000, 40
         times = time_in_turns(calls, device, repeats, warmup)
         for dt, (_, flops) in gemms.items():
             gemm_tflops.setdefault(dt, []).append(flops / (statistics.median(times[(GEMM_KEY, dt)]) / 1e3) / 1e12)
+        if float_dtypes:
+            turns[GEMM_KEY, n] = times[(GEMM_KEY, float_dtypes[0])]
+        turns.update({(*key, n): times[key] for key in nets})
         for block in blocks:
             for dtype in dtypes:
                 t = times[(block, dtype)]
@@ -178,9 +182,33 @@ def run_benchmark(preset: str = "orb", blocks=BLOCKS, sizes=(500, 1000, 2000, 40
               for dt in float_dtypes}
     out = {"device": device_description(device), "preset": preset, "repeats": repeats, "compiled": compile,
            "auto_dtype": auto_dtype, "results": results, "matmul_tflops": tflops,
-           "matmul_floor_ms": floors, "matmul_floor_block": blocks[0]}
+           "matmul_floor_ms": floors, "matmul_floor_block": blocks[0],
+           "scaling": size_scaling(turns, [(b, dt) for b in blocks for dt in dtypes], sizes)}
     if pipeline_sizes:
         out["pipeline"] = pipeline_cost(preset, pipeline_sizes, device, "auto", repeats=max(3, repeats // 2))
+    return out
+
+
+def size_scaling(turns: dict, keys, sizes) -> list[dict]:
+    """How each (block, dtype) in ``keys`` grows from the smallest N to the largest.
+
+    ``turns`` maps (block, dtype, n) to the ms of every turn and (GEMM_KEY, n) to the ms of the
+    fixed-size reference GEMM timed in those same turns. ``ratio`` is the ratio of the median times;
+    the sizes were timed minutes apart, so a shared VM's drift in speed between them enters it
+    whole. ``drift_corrected`` divides each turn's time by the probe's in that turn (the same work
+    at every N, so what changes its time is the machine) before taking the medians (None without
+    a probe)."""
+    lo, hi = min(sizes), max(sizes)
+    out = []
+    for block, dtype in keys:
+        t_lo, t_hi = turns[block, dtype, lo], turns[block, dtype, hi]
+        entry = {"block": block, "dtype": dtype, "from_n": lo, "to_n": hi,
+                 "ratio": statistics.median(t_hi) / statistics.median(t_lo), "drift_corrected": None}
+        if (GEMM_KEY, lo) in turns and (GEMM_KEY, hi) in turns:
+            rel = [statistics.median(a / g for a, g in zip(turns[block, dtype, n], turns[GEMM_KEY, n]))
+                   for n in (lo, hi)]
+            entry["drift_corrected"] = rel[1] / rel[0]
+        out.append(entry)
     return out
 
 
@@ -239,6 +267,12 @@ def markdown_table(res: dict) -> str:
         lines.append(f"| matmul floor ({res['matmul_floor_block']}) | {dtype} | "
                      f"{res['matmul_tflops'][dtype]:.2f} TFLOP/s | "
                      + " | ".join(f"{floor[str(n)]:.1f}" if str(n) in floor else "-" for n in sizes) + " |")
+    if res.get("scaling") and len(sizes) > 1:
+        lines.append("")
+        for sc in res["scaling"]:
+            corrected = "" if sc["drift_corrected"] is None else \
+                f" (drift-corrected by the GEMM timed in the same turns: {sc['drift_corrected']:.2f})"
+            lines.append(f"N={sc['to_n']} / N={sc['from_n']}, {sc['block']} {sc['dtype']}: {sc['ratio']:.2f}{corrected}")
     for p in res.get("pipeline", []):
         lines.append(f"\nPipeline per frame, {p['keypoints']} keypoints ({p['dtype']}): extract "
                      f"{p['extract_ms']:.1f} ms + enhance {p['enhance_ms']:.1f} ms + match "

@@ -1,0 +1,105 @@
+"""How much of a network's viewpoint loss comes from reading the keypoint frame?
+
+On the viewpoint sequences of an HPatches-layout folder (a training run's ``val_hpatches``, made
+from held-out photos), each target image's ORB keypoints are enhanced three ways and matched
+(mutual nearest neighbour) against the enhanced reference:
+
+- ``own``: as any user runs it: its own Z-order and positions;
+- ``ref order``: its rows in the Z-order of its keypoints mapped into the reference image
+  (through the ground-truth homography): the order the reference gives the same scene points;
+- ``ref order + positions``: also the position inputs of the mapped keypoints (scale and
+  orientation stay as detected).
+
+The oracles need the ground truth, so they are a diagnosis, not a method: a network whose MMA
+rises under them has learned something useful that the frame of each view then spoils.
+
+    python scripts/frame_oracle.py runs/orb_inv/g/val_hpatches --sequences 24 \
+        --weights shipped=default --weights segment1=campaign/orb_invariant/model.safetensors
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from descpp import Enhancer
+from descpp.binary import pack_bits
+from descpp.data.images import read_image
+from descpp.eval.hpatches import THRESHOLDS, pair_accuracy
+from descpp.features import extract
+from descpp.inputs import normalize_keypoints
+from descpp.matching import match
+from descpp.zorder import inverse_permutation, zorder_permutation
+
+
+def to_reference(xy: np.ndarray, H: np.ndarray) -> np.ndarray:
+    """Target keypoints (N, 2) mapped into the reference image by the inverse of H (ref -> target)."""
+    p = np.c_[xy, np.ones(len(xy))] @ np.linalg.inv(H).T
+    return p[:, :2] / p[:, 2:3]
+
+
+def enhanced_in_reference_frame(enhancer, feats: dict, H: np.ndarray, ref_size, positions: bool) -> np.ndarray:
+    """Packed enhanced descriptors of ``feats`` (caller's order) with the rows in the reference
+    frame's Z-order and, with ``positions``, the reference frame's position inputs."""
+    desc, geo, perm = enhancer.prepare(feats)
+    back = to_reference(np.asarray(feats["keypoints"], np.float64), H)
+    if positions:
+        geo = geo.copy()
+        geo[:, :2] = normalize_keypoints(back[perm], ref_size)
+    order = zorder_permutation(back - back.min(0))
+    rows = inverse_permutation(perm)[order]
+    out = np.empty((len(order), desc.shape[1]), np.float32)
+    out[order] = enhancer.run(desc[rows], geo[rows])
+    return pack_bits(out)
+
+
+def evaluate(enhancer, sequences: list[Path], n_features: int) -> dict[str, list[float]]:
+    """Mean MMA at every threshold of raw ORB and the three ways of enhancing the targets."""
+    acc: dict[str, list] = {"raw": [], "own": [], "ref order": [], "ref order + positions": []}
+    for seq in sequences:
+        ref = read_image(seq / "1.ppm")
+        fr = extract(ref, "orb", n_features=n_features)
+        er = enhancer.enhance(fr)["descriptors"]
+        for i in range(2, 7):
+            H = np.loadtxt(seq / f"H_1_{i}")
+            ft = extract(read_image(seq / f"{i}.ppm"), "orb", n_features=n_features)
+            size = (ref.shape[1], ref.shape[0])
+            targets = {"raw": ft["descriptors"], "own": enhancer.enhance(ft)["descriptors"],
+                       "ref order": enhanced_in_reference_frame(enhancer, ft, H, size, positions=False),
+                       "ref order + positions": enhanced_in_reference_frame(enhancer, ft, H, size, positions=True)}
+            for name, d2 in targets.items():
+                _, idxs = match(fr["descriptors"] if name == "raw" else er, d2)
+                acc[name].append(pair_accuracy(fr["keypoints"], ft["keypoints"], idxs, H))
+    return {name: np.mean(v, axis=0).tolist() for name, v in acc.items()}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("root", type=Path, help="HPatches-layout folder (v_* sequences with H_1_i)")
+    ap.add_argument("--weights", action="append", required=True, help="NAME=FILE ('default': the shipped ORB weights)")
+    ap.add_argument("--sequences", type=int, default=24, help="the first K viewpoint sequences")
+    ap.add_argument("--n-features", type=int, default=2000)
+    ap.add_argument("--json", default=None, help="write the results here")
+    args = ap.parse_args()
+    sequences = sorted(p for p in args.root.glob("v_*") if p.is_dir())[:args.sequences]
+    if not sequences:
+        raise SystemExit(f"no v_* sequences in {args.root}")
+    i3 = THRESHOLDS.index(3)
+    results = {}
+    print(f"{len(sequences)} viewpoint sequences of {args.root}, ORB {args.n_features}; MMA@3 (change against raw)")
+    for spec in args.weights:
+        name, _, path = spec.partition("=")
+        res = evaluate(Enhancer("orb", weights=path, dtype="fp32"), sequences, args.n_features)
+        results[name] = res
+        raw = res["raw"][i3]
+        print(f"{name}: raw {raw:.4f} | " + " | ".join(
+            f"{k} {v[i3]:.4f} ({100 * (v[i3] / raw - 1):+.1f} %)" for k, v in res.items() if k != "raw"))
+    if args.json:
+        Path(args.json).write_text(json.dumps({"sequences": [str(s) for s in sequences], "results": results}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
