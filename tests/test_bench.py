@@ -106,7 +106,8 @@ def test_size_scaling_takes_the_machine_drift_out_with_the_probe():
     back to 8; without a probe there is no correction."""
     turns = {("net", "fp32", 1000): [10.0, 11.0, 9.0], ("net", "fp32", 8000): [160.0, 176.0, 144.0],
              (GEMM_KEY, 1000): [1.0, 1.1, 0.9], (GEMM_KEY, 8000): [2.0, 2.2, 1.8]}
-    (sc,) = size_scaling(turns, [("net", "fp32")], [8000, 1000])
+    turns.update({("net", "fp32", 500): [1.0] * 3, (GEMM_KEY, 500): [1.0] * 3})
+    (sc,) = size_scaling(turns, [("net", "fp32")], [500, 8000, 1000])  # from N = 1000 where it was timed
     assert (sc["from_n"], sc["to_n"]) == (1000, 8000)
     assert sc["ratio"] == pytest.approx(16.0)
     assert sc["drift_corrected"] == pytest.approx(8.0)

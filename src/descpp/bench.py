@@ -190,7 +190,8 @@ def run_benchmark(preset: str = "orb", blocks=BLOCKS, sizes=(500, 1000, 2000, 40
 
 
 def size_scaling(turns: dict, keys, sizes) -> list[dict]:
-    """How each (block, dtype) in ``keys`` grows from the smallest N to the largest.
+    """How each (block, dtype) in ``keys`` grows from N = 1000 (the smallest N where 1000 was not
+    timed) to the largest N.
 
     ``turns`` maps (block, dtype, n) to the ms of every turn and (GEMM_KEY, n) to the ms of the
     fixed-size reference GEMM timed in those same turns. ``ratio`` is the ratio of the median times;
@@ -198,7 +199,7 @@ def size_scaling(turns: dict, keys, sizes) -> list[dict]:
     whole. ``drift_corrected`` divides each turn's time by the probe's in that turn (the same work
     at every N, so what changes its time is the machine) before taking the medians (None without
     a probe)."""
-    lo, hi = min(sizes), max(sizes)
+    lo, hi = (1000 if 1000 in sizes else min(sizes)), max(sizes)
     out = []
     for block, dtype in keys:
         t_lo, t_hi = turns[block, dtype, lo], turns[block, dtype, hi]
@@ -267,7 +268,7 @@ def markdown_table(res: dict) -> str:
         lines.append(f"| matmul floor ({res['matmul_floor_block']}) | {dtype} | "
                      f"{res['matmul_tflops'][dtype]:.2f} TFLOP/s | "
                      + " | ".join(f"{floor[str(n)]:.1f}" if str(n) in floor else "-" for n in sizes) + " |")
-    if res.get("scaling") and len(sizes) > 1:
+    if res.get("scaling") and len(sizes) > 1 and res["scaling"][0]["to_n"] > res["scaling"][0]["from_n"]:
         lines.append("")
         for sc in res["scaling"]:
             corrected = "" if sc["drift_corrected"] is None else \
