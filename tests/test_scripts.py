@@ -1,0 +1,34 @@
+"""The measurement scripts the model card cites (scripts/*.py) run and keep their books straight."""
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
+
+
+def _load(name):
+    spec = importlib.util.spec_from_file_location(name, SCRIPTS / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_frame_oracle_maps_back_and_changes_nothing_for_the_identity(synth_hpatches):
+    """For a network that reads each keypoint alone (the identity), reordering the rows and moving
+    the position inputs must change nothing: any misaligned row would show up as lost accuracy."""
+    from descpp import Enhancer
+
+    oracle = _load("frame_oracle")
+    H = np.array([[1.1, 0.05, 3.0], [-0.02, 0.95, -4.0], [1e-4, -2e-4, 1.0]])
+    xy = np.random.default_rng(0).uniform(0, 300, (50, 2))
+    p = np.c_[xy, np.ones(50)] @ H.T
+    np.testing.assert_allclose(oracle.to_reference(p[:, :2] / p[:, 2:], H), xy, atol=1e-6)
+
+    sequences = sorted(p for p in Path(synth_hpatches).glob("v_*"))[:1]
+    assert sequences
+    res = oracle.evaluate(Enhancer("orb", weights=None, dtype="fp32"), sequences, n_features=300)
+    assert res["raw"][2] > 0.2
+    for name in ("own", "ref order", "ref order + positions"):
+        assert res[name] == pytest.approx(res["raw"]), name
