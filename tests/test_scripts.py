@@ -32,3 +32,19 @@ def test_frame_oracle_maps_back_and_changes_nothing_for_the_identity(synth_hpatc
     assert res["raw"][2] > 0.2
     for name in ("own", "ref order", "ref order + positions"):
         assert res[name] == pytest.approx(res["raw"]), name
+    illumination = sorted(p for p in Path(synth_hpatches).glob("i_*"))[:1]
+    sens = oracle.input_sensitivity(Enhancer("orb", weights=None, dtype="fp32"), illumination, n_features=300)
+    assert set(sens) == {"raw", "as they are", *oracle.INPUT_MOVES}
+    assert all(v == pytest.approx(sens["raw"]) for v in sens.values())
+
+
+def test_frame_oracle_input_moves_touch_one_part_of_the_frame():
+    oracle = _load("frame_oracle")
+    geo = np.random.default_rng(0).uniform(-0.5, 0.5, (20, 4)).astype(np.float32)
+    geo[:, 3] = np.mod(geo[:, 3], 2 * np.pi)
+    turned = oracle.moved_inputs(geo, "rotate", 90.0)
+    np.testing.assert_allclose(turned[:, :2], np.c_[-geo[:, 1], geo[:, 0]], atol=1e-6)  # a quarter turn
+    np.testing.assert_array_equal(turned[:, 2:], geo[:, 2:])
+    shifted = oracle.moved_inputs(geo, "shift", 0.2)
+    np.testing.assert_allclose(shifted[:, :2] - geo[:, :2], 0.2, atol=1e-6)
+    assert np.array_equal(oracle.moved_inputs(geo, "scale", 1.5)[:, :2], geo[:, :2])
