@@ -20,7 +20,7 @@ positions rotated 30 degrees about the image centre or shifted by 0.2 (normalise
 does not depend on that part of the frame.
 
     python scripts/frame_oracle.py runs/orb_inv/g/val_hpatches --sequences 24 \
-        --weights shipped=default --weights segment1=campaign/orb_invariant/model.safetensors
+        --weights shipped=default --weights segment1=campaign/orb_invariant/segment1.safetensors
 """
 from __future__ import annotations
 

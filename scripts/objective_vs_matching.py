@@ -6,7 +6,7 @@ loss optimises (enhanced over raw) and the mutual-nearest-neighbour MMA@3 that t
 on the illumination and viewpoint pairs separately:
 
     python scripts/objective_vs_matching.py --images runs/pool/val_photos --pairs 120 \
-        --weights raw=none --weights segment1=campaign/orb_invariant/model.safetensors
+        --weights raw=none --weights segment1=campaign/orb_invariant/segment1.safetensors
 
 (``none`` is the identity: raw ORB.) Writes the per-pair records to ``--json`` when given.
 """
