@@ -35,7 +35,7 @@ from descpp.binary import pack_bits
 from descpp.data.images import read_image
 from descpp.eval.hpatches import THRESHOLDS, pair_accuracy
 from descpp.features import extract
-from descpp.inputs import normalize_keypoints
+from descpp.inputs import normalize_keypoints, reorder_rows
 from descpp.matching import match
 from descpp.zorder import inverse_permutation, zorder_permutation
 
@@ -46,19 +46,20 @@ def to_reference(xy: np.ndarray, H: np.ndarray) -> np.ndarray:
     return p[:, :2] / p[:, 2:3]
 
 
-def enhanced_in_reference_frame(enhancer, feats: dict, H: np.ndarray, ref_size, positions: bool) -> np.ndarray:
+def enhanced_in_reference_frame(enhancer, feats: dict, H: np.ndarray, ref_size) -> tuple[np.ndarray, np.ndarray]:
     """Packed enhanced descriptors of ``feats`` (caller's order) with the rows in the reference
-    frame's Z-order and, with ``positions``, the reference frame's position inputs."""
+    frame's Z-order: with the target's own position inputs, and with the reference frame's."""
     desc, geo, perm = enhancer.prepare(feats)
     back = to_reference(np.asarray(feats["keypoints"], np.float64), H)
-    if positions:
-        geo = geo.copy()
-        geo[:, :2] = normalize_keypoints(back[perm], ref_size)
     order = zorder_permutation(back - back.min(0))
-    rows = inverse_permutation(perm)[order]
-    out = np.empty((len(order), desc.shape[1]), np.float32)
-    out[order] = enhancer.run(desc[rows], geo[rows])
-    return pack_bits(out)
+    moved = geo.copy()
+    moved[:, :2] = normalize_keypoints(back[perm], ref_size)
+    packed = []
+    for g in (geo, moved):
+        out = np.empty((len(order), desc.shape[1]), np.float32)
+        out[order] = enhancer.run(*reorder_rows(desc, g, perm, order))
+        packed.append(pack_bits(out))
+    return packed[0], packed[1]
 
 
 def evaluate(enhancer, sequences: list[Path], n_features: int) -> dict[str, list[float]]:
@@ -68,13 +69,13 @@ def evaluate(enhancer, sequences: list[Path], n_features: int) -> dict[str, list
         ref = read_image(seq / "1.ppm")
         fr = extract(ref, "orb", n_features=n_features)
         er = enhancer.enhance(fr)["descriptors"]
+        size = (ref.shape[1], ref.shape[0])
         for i in range(2, 7):
             H = np.loadtxt(seq / f"H_1_{i}")
             ft = extract(read_image(seq / f"{i}.ppm"), "orb", n_features=n_features)
-            size = (ref.shape[1], ref.shape[0])
+            order_only, order_and_positions = enhanced_in_reference_frame(enhancer, ft, H, size)
             targets = {"raw": ft["descriptors"], "own": enhancer.enhance(ft)["descriptors"],
-                       "ref order": enhanced_in_reference_frame(enhancer, ft, H, size, positions=False),
-                       "ref order + positions": enhanced_in_reference_frame(enhancer, ft, H, size, positions=True)}
+                       "ref order": order_only, "ref order + positions": order_and_positions}
             for name, d2 in targets.items():
                 _, idxs = match(fr["descriptors"] if name == "raw" else er, d2)
                 acc[name].append(pair_accuracy(fr["keypoints"], ft["keypoints"], idxs, H))

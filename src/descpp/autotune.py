@@ -78,12 +78,12 @@ def candidates(device: torch.device) -> list[str]:
 def int8_agreement(model, quantized, n: int = 1000) -> float:
     """How closely ``quantized`` reproduces ``model``: the fraction of equal output signs (binary
     presets) or the mean cosine (float presets) on ``n`` generated keypoints."""
+    from .matching import output_change
+
     d, k = generated_inputs(model.config, n, seed=1)
     with torch.inference_mode():
-        a, b = model(d, k)[0], quantized(d, k)[0]
-    if model.config.binary:
-        return float(((a > 0) == (b > 0)).float().mean())
-    return float(torch.nn.functional.cosine_similarity(a, b, dim=-1).mean())
+        a, b = model(d, k)[0].float().numpy(), quantized(d, k)[0].float().numpy()
+    return 1.0 - output_change(a, b, model.config.binary)
 
 
 def int8_accurate(model, quantized) -> bool:

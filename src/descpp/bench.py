@@ -268,7 +268,7 @@ def markdown_table(res: dict) -> str:
         lines.append(f"| matmul floor ({res['matmul_floor_block']}) | {dtype} | "
                      f"{res['matmul_tflops'][dtype]:.2f} TFLOP/s | "
                      + " | ".join(f"{floor[str(n)]:.1f}" if str(n) in floor else "-" for n in sizes) + " |")
-    if res.get("scaling") and len(sizes) > 1 and res["scaling"][0]["to_n"] > res["scaling"][0]["from_n"]:
+    if res.get("scaling") and res["scaling"][0]["to_n"] > res["scaling"][0]["from_n"]:
         lines.append("")
         for sc in res["scaling"]:
             corrected = "" if sc["drift_corrected"] is None else \

@@ -142,11 +142,9 @@ def jittered_zorder(xy: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return zorder_permutation(moved - moved.min(0))
 
 
-def reorder_rows(desc: np.ndarray, geo: np.ndarray, perm: np.ndarray, xy: np.ndarray,
-                 rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`prepare_inputs`' ``(desc, geo, perm)`` with the rows in :func:`jittered_zorder` of
-    the keypoints ``xy`` (N, 2) instead of their Z-order: ``(desc', geo', perm')``, again with
-    ``rows = original[perm']``."""
-    order = jittered_zorder(xy, rng)
+def reorder_rows(desc: np.ndarray, geo: np.ndarray, perm: np.ndarray,
+                 order: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`prepare_inputs`' ``desc`` (N, D) and ``geo`` (N, G), whose rows are
+    ``original[perm]``, with the rows ``original[order]`` instead (e.g. :func:`jittered_zorder`)."""
     rows = inverse_permutation(perm)[order]
-    return desc[rows], geo[rows], order
+    return desc[rows], geo[rows]

@@ -11,6 +11,14 @@ import torch
 _CHUNK = 4096
 
 
+def output_change(base: np.ndarray, other: np.ndarray, binary: bool) -> float:
+    """How far two network outputs (N, D) for the same keypoints differ: binary presets the fraction
+    of output signs that differ, float presets (unit vectors) 1 - the mean cosine."""
+    if binary:
+        return float(((base > 0) != (other > 0)).mean())
+    return float(1.0 - (base * other).sum(1).mean())
+
+
 def hamming_distances(d1: np.ndarray, d2: np.ndarray) -> np.ndarray:
     """(N, B) x (M, B) packed uint8 -> (N, M) int32 Hamming distances (popcount on 64-bit words)."""
     _check_binary(d1, d2)

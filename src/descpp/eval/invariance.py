@@ -16,9 +16,9 @@ import numpy as np
 
 from ..data.augment import orbit_homography, photometric, warp_image
 from ..data.images import limit_side, list_images, read_image
-from ..inputs import jitter_geometry, reorder_rows
+from ..inputs import jitter_geometry, jittered_zorder, reorder_rows
 from ..zorder import inverse_permutation
-from ..matching import match
+from ..matching import match, output_change
 from ..methods import Method, parse_method
 from .hpatches import THRESHOLDS, FeatureCache, pair_accuracy
 
@@ -144,33 +144,25 @@ def evaluate_invariance(images, methods: list[Method], changes=DEFAULT_CHANGES, 
     return results
 
 
-def output_change(config, base: np.ndarray, other: np.ndarray) -> float:
-    """How far two outputs (N, D) of the network for the same keypoints differ: binary presets the
-    fraction of output bits that differ, float presets 1 - the mean cosine."""
-    if config.binary:
-        return float(((base > 0) != (other > 0)).mean())
-    return float(1.0 - (base * other).sum(1).mean())
-
-
 def frame_dependence(enhancer, features: dict, rng: np.random.Generator, trials: int = 2) -> float:
     """How much ``enhancer``'s output depends on the keypoint frame alone: the same image's
     features, their geometry inputs moved by a random similarity (:func:`~descpp.inputs.jitter_geometry`;
-    the image, the descriptors and the Z-order unchanged), as :func:`output_change`. 0 for raw
+    the image, the descriptors and the Z-order unchanged), as :func:`~descpp.matching.output_change`. 0 for raw
     descriptors, which do not see the frame; everything above 0 differs between two views of a
     scene for no reason in the scene."""
     desc, geo, _ = enhancer.prepare(features)
     if len(desc) == 0:
         return 0.0
     base = enhancer.run(desc, geo)
-    return float(np.mean([output_change(enhancer.config, base, enhancer.run(desc, jitter_geometry(geo, enhancer.config, rng)))
-                          for _ in range(trials)]))
+    return float(np.mean([output_change(base, enhancer.run(desc, jitter_geometry(geo, enhancer.config, rng)),
+                                        enhancer.config.binary) for _ in range(trials)]))
 
 
 def order_dependence(enhancer, features: dict, rng: np.random.Generator, trials: int = 2) -> float:
     """How much ``enhancer``'s output depends on the order of the keypoint sequence alone: the same
     features and geometry inputs, the rows in the Z-order of a randomly moved pixel frame
     (:func:`~descpp.inputs.jittered_zorder`: the order another view of the scene may give them),
-    as :func:`output_change` with the rows matched up again. 0 for a network that reads every
+    as :func:`~descpp.matching.output_change` with the rows matched up again. 0 for a network that reads every
     keypoint on its own; the causal Mamba scan reads the keypoints before it in the sequence."""
     desc, geo, perm = enhancer.prepare(features)
     if len(desc) == 0:
@@ -179,9 +171,10 @@ def order_dependence(enhancer, features: dict, rng: np.random.Generator, trials:
     xy = np.asarray(features["keypoints"], np.float64)
     values = []
     for _ in range(trials):
-        d, g, order = reorder_rows(desc, geo, perm, xy, rng)
+        order = jittered_zorder(xy, rng)
+        d, g = reorder_rows(desc, geo, perm, order)
         back = inverse_permutation(order)[perm]  # row i of the Z-ordered inputs is row back[i] here
-        values.append(output_change(enhancer.config, base, enhancer.run(d, g)[back]))
+        values.append(output_change(base, enhancer.run(d, g)[back], enhancer.config.binary))
     return float(np.mean(values))
 
 

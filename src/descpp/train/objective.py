@@ -7,7 +7,7 @@ from contextlib import nullcontext
 
 import torch
 
-from ..inputs import jitter_geometry, prepare_inputs, reorder_rows
+from ..inputs import jitter_geometry, jittered_zorder, prepare_inputs, reorder_rows
 from ..model.descpp import straight_through_sign
 from .loss import booster_terms, make_labels, pair_ap, pair_nce, unmatched_nce
 
@@ -30,8 +30,9 @@ def pair_inputs(pair, config, rng=None, order_rng=None):
     da, ga, pa = prepare_inputs(config, pair.feats_a)
     db, gb, pb = prepare_inputs(config, pair.feats_b)
     if order_rng is not None:
-        da, ga, pa = reorder_rows(da, ga, pa, pair.feats_a["keypoints"], order_rng)
-        db, gb, pb = reorder_rows(db, gb, pb, pair.feats_b["keypoints"], order_rng)
+        oa, ob = (jittered_zorder(f["keypoints"], order_rng) for f in (pair.feats_a, pair.feats_b))
+        (da, ga), (db, gb) = reorder_rows(da, ga, pa, oa), reorder_rows(db, gb, pb, ob)
+        pa, pb = oa, ob
     if rng is not None:
         ga, gb = jitter_geometry(ga, config, rng), jitter_geometry(gb, config, rng)
     wab, vab = pair.warp_ab()
