@@ -65,6 +65,28 @@ def test_orbit_pairs_mark_points_behind_the_camera_invalid(photo_dir):
         PairOptions(warp="spin")
 
 
+def test_orbit_fraction_mixes_the_two_warps(photo_dir):
+    from descpp.data.homography_pairs import HomographyPairs, PairOptions
+
+    def rolls(fraction):
+        ds = HomographyPairs(photo_dir, PairOptions(crop=160, max_keypoints=64, orbit_fraction=fraction))
+        out = []
+        for i in range(24):
+            H = ds.get(i).H
+            if not np.allclose(H, np.eye(3)):
+                d = warp_points(H, [[80.0, 80.0], [81.0, 80.0]])
+                out.append(abs(np.degrees(np.arctan2(*(d[1] - d[0])[::-1]))))
+        return np.array(out)
+
+    assert rolls(0.0).max() <= 30.0 + 1e-6          # corners: roll within ±30
+    assert (rolls(1.0) > 40.0).mean() > 0.4         # orbit: roll over the full circle
+    rng = np.random.default_rng(0)
+    share = np.mean([PairOptions(orbit_fraction=0.25).draws_orbit(rng) for _ in range(4000)])
+    assert 0.22 < share < 0.28
+    with pytest.raises(ValueError, match="orbit_fraction"):
+        PairOptions(orbit_fraction=1.5)
+
+
 def test_weighted_folders(tmp_path, photo_dir):
     import shutil
 

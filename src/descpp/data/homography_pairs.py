@@ -34,10 +34,20 @@ class PairOptions:
     max_zoom: float = 2.0
     max_tilt_deg: float = 70.0
     clean_reference: bool = False   # view A without photometric change (only view B changes)
+    orbit_fraction: float | None = None  # share of the warped pairs drawn by the orbit, the rest by the
+                                         # corners (None: all by ``warp``)
 
     def __post_init__(self):
         if self.warp not in ("corners", "orbit"):
             raise ValueError(f"warp must be 'corners' or 'orbit', got {self.warp!r}")
+        if self.orbit_fraction is not None and not 0.0 <= float(self.orbit_fraction) <= 1.0:
+            raise ValueError(f"orbit_fraction must be in [0, 1] (or unset), got {self.orbit_fraction}")
+
+    def draws_orbit(self, rng: np.random.Generator) -> bool:
+        """Whether the next warped pair is an orbit warp (draws from ``rng`` only for a mix)."""
+        if self.orbit_fraction is None:
+            return self.warp == "orbit"
+        return bool(rng.random() < self.orbit_fraction)
 
 
 @dataclass
@@ -152,8 +162,9 @@ class HomographyPairs:
             view_b = img
         else:
             strength = o.homography_strength * rng.uniform(0.2, 1.0)
-            H = random_homography(rng, o.crop, o.crop, strength=strength) if o.warp == "corners" else \
-                random_orbit_homography(rng, o.crop, o.crop, o.max_rotation_deg, o.max_zoom, o.max_tilt_deg, strength)
+            H = random_orbit_homography(rng, o.crop, o.crop, o.max_rotation_deg, o.max_zoom, o.max_tilt_deg,
+                                        strength) if o.draws_orbit(rng) else \
+                random_homography(rng, o.crop, o.crop, strength=strength)
             view_b = warp_image(img, H)
         view_a = img if o.clean_reference else \
             photometric(img, rng, o.photometric_strength * rng.uniform(0.0, 1.0), o.motion_blur)

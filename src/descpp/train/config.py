@@ -46,6 +46,8 @@ class TrainConfig:
     max_rotation_deg: float = 180.0 # orbit: in-plane roll drawn uniformly in ±this
     max_zoom: float = 2.0           # orbit: zoom drawn log-uniformly in [1/this, this]
     max_tilt_deg: float = 70.0      # orbit: out-of-plane tilt drawn in [0, this]
+    orbit_fraction: float | None = None  # homography data: share of the warped pairs drawn by the orbit,
+                                    # the rest by the corners (None: all by ``warp``)
     clean_reference: bool = False   # homography data: photometric change on view B only
     geometry_jitter: bool = False   # each view's geometry inputs under a random similarity (rotation,
                                     # scale, shift) of the keypoint frame: inputs.jitter_geometry

@@ -38,7 +38,8 @@ def make_dataset(cfg: TrainConfig, cache_dir: Path):
         opts = PairOptions(cfg.crop, cfg.max_keypoints, extractor, motion_blur=cfg.motion_blur,
                            identity_fraction=cfg.identity_fraction, warp=cfg.warp,
                            max_rotation_deg=cfg.max_rotation_deg, max_zoom=cfg.max_zoom,
-                           max_tilt_deg=cfg.max_tilt_deg, clean_reference=cfg.clean_reference)
+                           max_tilt_deg=cfg.max_tilt_deg, clean_reference=cfg.clean_reference,
+                           orbit_fraction=cfg.orbit_fraction)
         return HomographyPairs(where, opts, cfg.seed, cache_dir), cfg.pairs_per_epoch
     if kind == "megadepth":
         from ..data.megadepth import MegaDepthPairs
