@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from descpp.api import Enhancer
-from descpp.bench import GEMM_KEY, paired_ratio, size_scaling, time_in_turns
+from descpp.bench import paired_ratio, size_scaling, time_in_turns
 from descpp.cli import main
 
 
@@ -35,7 +35,7 @@ def test_bench_json_schema(tmp_path, capsys):
     assert "| mamba-afts | fp32 |" in (tmp_path / "b.md").read_text()
     assert {(sc["block"], sc["dtype"]) for sc in res["scaling"]} == {(b, d) for b in ("mamba-afts", "transformer", "aft")
                                                                       for d in ("fp32", "bf16", "int8")}
-    assert all(sc["from_n"] == 16 and sc["to_n"] == 32 and sc["drift_corrected"] > 0 for sc in res["scaling"])
+    assert all(sc["from_n"] == 16 and sc["to_n"] == 32 and sc["paired_ratio"] > 0 for sc in res["scaling"])
     assert "N=32 / N=16, mamba-afts int8:" in (tmp_path / "b.md").read_text()
     by_key = {(r["block"], r["dtype"], r["n"]): r for r in rows}
     for r in rows:  # every block's ratio is to the AFT block of the same dtype and size
@@ -100,16 +100,34 @@ def test_synthetic_views_have_their_correspondences():
     assert (lab_ab.pos.sum(1) >= 1).all()
 
 
-def test_size_scaling_takes_the_machine_drift_out_with_the_probe():
-    """A block doing 8x the work at the larger N on a machine that ran twice as slow meanwhile: the
-    ratio of medians says 16, the probe timed in the same turns (fixed work, 2x slower) brings it
-    back to 8; without a probe there is no correction."""
-    turns = {("net", "fp32", 1000): [10.0, 11.0, 9.0], ("net", "fp32", 8000): [160.0, 176.0, 144.0],
-             (GEMM_KEY, 1000): [1.0, 1.1, 0.9], (GEMM_KEY, 8000): [2.0, 2.2, 1.8]}
-    turns.update({("net", "fp32", 500): [1.0] * 3, (GEMM_KEY, 500): [1.0] * 3})
-    (sc,) = size_scaling(turns, [("net", "fp32")], [500, 8000, 1000])  # from N = 1000 where it was timed
-    assert (sc["from_n"], sc["to_n"]) == (1000, 8000)
-    assert sc["ratio"] == pytest.approx(16.0)
-    assert sc["drift_corrected"] == pytest.approx(8.0)
-    del turns[GEMM_KEY, 8000]
-    assert size_scaling(turns, [("net", "fp32")], [1000, 8000])[0]["drift_corrected"] is None
+def test_size_scaling_times_both_sizes_in_the_same_turns(monkeypatch):
+    """A network doing 8x the work at the larger N on a machine that runs 3x slower in every other
+    turn: each turn's ratio is 8, so the paired ratio is 8 whatever the medians of the table say."""
+    import descpp.bench as bench
+
+    clock = {"t": 0.0, "turn": 0}
+    cost = {}
+
+    def fake_forward(net, dtype, device, d, k):
+        def call():
+            clock["t"] += cost[len(d)] * (3.0 if clock["turn"] % 2 else 1.0) / 1e3
+        return call
+
+    def fake_turns(calls, device, repeats, warmup):
+        times = {name: [] for name in calls}
+        for clock["turn"] in range(repeats):
+            for name, fn in calls.items():
+                t0 = clock["t"]
+                fn()
+                times[name].append((clock["t"] - t0) * 1e3)
+        return times
+
+    monkeypatch.setattr(bench, "_forward_call", fake_forward)
+    monkeypatch.setattr(bench, "time_in_turns", fake_turns)
+    cost.update({500: 1.0, 1000: 2.0, 8000: 16.0})
+    inputs = {n: (torch.zeros(n, 1), torch.zeros(n, 1)) for n in (500, 8000, 1000)}
+    medians = {("net", "fp32", 1000): 2.0, ("net", "fp32", 8000): 48.0}  # 8000 timed on a slow turn
+    (sc,) = size_scaling({("net", "fp32"): None}, inputs, medians, "cpu", repeats=5, warmup=0)
+    assert (sc["from_n"], sc["to_n"]) == (1000, 8000)   # from N = 1000 where it was timed
+    assert sc["ratio"] == pytest.approx(24.0)
+    assert sc["paired_ratio"] == pytest.approx(8.0)

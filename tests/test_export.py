@@ -72,6 +72,7 @@ def test_int8_torchscript_export_runs_the_int8_network(tmp_path, capsys):
     """``descpp export --dtype int8`` records the quantised layers: the file gives the eager int8
     network's output exactly, and ONNX int8 is refused with the reason."""
     from descpp.cli import main
+    from descpp.export import load_torchscript
     from descpp.model.quantized import int8_supported, quantize_int8
 
     if not int8_supported():
@@ -81,7 +82,7 @@ def test_int8_torchscript_export_runs_the_int8_network(tmp_path, capsys):
                  "--check"]) == 0
     report = json.loads(capsys.readouterr().out)
     assert report["dtype"] == "int8" and all(c["bit_agreement"] == 1.0 for c in report["check"].values())
-    loaded = torch.jit.load(str(out))
+    loaded = load_torchscript(out)
     eager = quantize_int8(Enhancer("orb", device="cpu", dtype="fp32").model)
     assert any("quantized" in str(node.kind()) for node in loaded.inlined_graph.nodes())
     d = torch.randn(700, 256).sign()

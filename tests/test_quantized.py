@@ -5,7 +5,7 @@ import torch
 
 from descpp import Enhancer
 from descpp.binary import unpack_bits
-from descpp.model.quantized import FLOAT_LAYERS, int8_layers, int8_supported, quantize_int8
+from descpp.model.quantized import FLOAT_LAYERS, int8_engine, int8_layers, int8_supported, linear_relu_pairs, quantize_int8
 
 from .conftest import random_features
 
@@ -42,10 +42,28 @@ def test_int8_converts_the_linear_layers_and_leaves_the_model_alone():
     names = int8_layers(fp32)
     assert len(names) == 24 and not any(n.endswith(FLOAT_LAYERS) for n in names)
     modules = dict(q.named_modules())
-    assert all(type(modules[n]).__name__ == "Linear" and modules[n].__module__.startswith("torch.ao")
-               for n in names)
+    fused = {pair[0] for pair in linear_relu_pairs(fp32)}
+    assert len(fused) == 6 and all(type(dict(fp32.named_modules())[b]) is torch.nn.ReLU
+                                   for _, b in linear_relu_pairs(fp32))
+    assert all(type(modules[n]).__name__ == ("LinearReLU" if n in fused else "Linear")
+               and modules[n].__module__.startswith("torch.ao") for n in names)
     assert all(type(m) is torch.nn.Linear for n, m in fp32.named_modules() if n in names)  # untouched
     assert type(modules["final_proj"]) is torch.nn.Linear
+    assert torch.backends.quantized.engine != "onednn" or int8_engine() == "onednn"  # the global engine is restored
+
+
+def test_int8_fused_relu_and_engine_keep_the_outputs():
+    """The fused LinearReLU on the preferred engine computes what plain dynamic Linear + ReLU does."""
+    from torch.ao.quantization import per_channel_dynamic_qconfig, quantize_dynamic
+
+    from descpp.autotune import generated_inputs
+
+    model = Enhancer("orb", device="cpu", dtype="fp32").model
+    d, k = generated_inputs(model.config, 800, seed=5)
+    plain = quantize_dynamic(model, {n: per_channel_dynamic_qconfig for n in int8_layers(model)}, dtype=torch.qint8)
+    with torch.inference_mode():
+        ours, theirs = quantize_int8(model)(d, k), plain(d, k)
+    assert (ours.sign() == theirs.sign()).float().mean() >= 0.999
 
 
 def test_int8_handles_zero_one_and_many_keypoints():

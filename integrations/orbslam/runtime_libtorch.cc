@@ -1,10 +1,12 @@
 // DescppEnhancer's network in LibTorch: a TorchScript file written by
 // `descpp export --preset orb --format torchscript` (its Mamba branches call descpp::mamba_conv_silu
 // and descpp::mamba_scan_gated, which mamba_ops.cc registers).
+#include <algorithm>
 #include <cstring>
 #include <stdexcept>
 #include <string>
 
+#include <ATen/Context.h>
 #include <ATen/Parallel.h>
 #include <torch/script.h>
 
@@ -19,6 +21,12 @@ class TorchNetwork : public Network {
  public:
   TorchNetwork(const std::string& path, int threads) {
     if (threads > 0) at::set_num_threads(threads);
+    // An int8 file's weights are packed when it loads, for the engine set then: oneDNN where LibTorch
+    // has it, as descpp.model.quantized packs them in Python (the same kernels, the same bits).
+    const auto& engines = at::globalContext().supportedQEngines();
+    if (std::find(engines.begin(), engines.end(), at::QEngine::ONEDNN) != engines.end()) {
+      at::globalContext().setQEngine(at::QEngine::ONEDNN);
+    }
     try {
       module_ = torch::jit::load(path, torch::kCPU);
     } catch (const c10::Error& e) {

@@ -12,6 +12,7 @@ import torch
 from .autotune import choose_dtype
 from .binary import pack_bits
 from .config import ModelConfig
+from .heap import retain_freed_memory
 from .inputs import as_numpy, prepare_inputs
 from .model import DescPP
 from .model.compiled import compile_model
@@ -82,11 +83,14 @@ class Enhancer:
             the first image pays about a minute of compilation, later ones run faster; images of
             fewer than 2 keypoints stay eager (a size-1 graph would compile again). Not with int8
             (``auto`` then chooses between fp32 and bf16).
+        retain_memory: on CPU, keep freed memory in the process heap (glibc's mmap and trim
+            thresholds raised, process-wide: :mod:`descpp.heap`), so large keypoint counts do not
+            fault in fresh pages every call; the process then keeps its peak heap.
     """
 
     def __init__(self, preset: str = "orb", weights: str | Path | None = "default",
                  device: str | torch.device | None = None, dtype: str = "auto", compile: bool = False,
-                 **overrides):
+                 retain_memory: bool = True, **overrides):
         if str(weights) == "default" and default_weights_path(preset) is None:
             warnings.warn(f"no shipped weights for {preset!r}: the Enhancer is untrained and returns the raw descriptors", stacklevel=2)
             weights = None
@@ -98,6 +102,8 @@ class Enhancer:
         if dtype == "int8" and (self.device.type != "cpu" or compile):
             raise ValueError("dtype='int8' runs on CPU and without compile=True; "
                              f"got device {self.device.type}, compile={compile}")
+        if retain_memory and self.device.type == "cpu":
+            retain_freed_memory()  # before choose_dtype times the candidates
         self.model = load_model(preset, weights, **overrides).to(self.device)
         self.config = self.model.config
         self._select_network(dtype, compile)

@@ -7,8 +7,8 @@ weights (ORB: >= 99 % of the bits, float presets: mean cosine >= 0.999, on gener
 checked for every model, as it depends on the weights). A rule is not enough: bf16's casts and
 int8's activation quantisation can cost more than their matmuls save, depending on N and the
 torch build. So the first ``Enhancer`` times the candidates on the preset's network (a second or
-two) and the timings are cached per CPU model, torch and descpp version, preset and thread count
-in ``<cache dir>/dtype.json``. CUDA gets fp32.
+two) and the timings are cached per CPU model, torch and descpp version, preset, thread count and
+int8 engine in ``<cache dir>/dtype.json``. CUDA gets fp32.
 """
 from __future__ import annotations
 
@@ -42,10 +42,11 @@ def cpu_model() -> str:
 
 
 def cache_key(preset: str) -> str:
+    from .model.quantized import int8_engine
     from .version import __version__  # a release with other kernels measures afresh
 
     return (f"{cpu_model()} | torch {torch.__version__} | descpp {__version__} | {preset} | "
-            f"{torch.get_num_threads()} threads")
+            f"{torch.get_num_threads()} threads | int8 {int8_engine()}")
 
 
 def _cache_file() -> Path:

@@ -21,6 +21,7 @@ import torch
 from .api import load_model
 from .autotune import cpu_model
 from .config import BLOCKS
+from .heap import retain_freed_memory
 from .model.compiled import compile_model
 
 
@@ -125,6 +126,7 @@ def run_benchmark(preset: str = "orb", blocks=BLOCKS, sizes=(500, 1000, 2000, 40
     from .model.quantized import quantize_int8
 
     device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
+    heap_retained = device.type == "cpu" and retain_freed_memory()  # as an Enhancer runs them
     auto_dtype = None
     if "auto" in dtypes:
         from .api import Enhancer
@@ -135,7 +137,7 @@ def run_benchmark(preset: str = "orb", blocks=BLOCKS, sizes=(500, 1000, 2000, 40
         raise ValueError("int8 networks are not compiled: drop --compile or the int8 dtype")
     results = []
     gemm_tflops: dict = {}
-    turns: dict = {}  # (block, dtype, n) -> ms of every turn; (GEMM_KEY, n) -> the probe's
+    medians: dict = {}  # (block, dtype, n) -> median ms
     models = {b: load_model(preset, block=b).to(device).eval() for b in blocks}
     nets = {(b, dt): (quantize_int8(m) if dt == "int8" else compile_model(m, device) if compile else m)
             for b, m in models.items() for dt in dtypes}
@@ -143,26 +145,15 @@ def run_benchmark(preset: str = "orb", blocks=BLOCKS, sizes=(500, 1000, 2000, 40
         nets[("aft", "fp32")] = compile_model(models["aft"], device) if compile else models["aft"]
     float_dtypes = [dt for dt in dtypes if dt != "int8"]
     cfg = models[blocks[0]].config  # one preset: every block takes the same inputs
+    inputs = {n: _random_inputs(cfg, n, device) for n in sizes}
     for n in tqdm(sizes, desc="bench", disable=not progress):
-        g = torch.Generator().manual_seed(n)
-        d = torch.randn(n, cfg.descriptor_dim, generator=g).sign().to(device)
-        k = (torch.randn(n, len(cfg.geometry), generator=g) * 0.5).to(device)
-
-        def forward(net, dtype):
-            def fwd():
-                with torch.inference_mode(), _autocast(device, dtype):
-                    net(d, k)
-            return fwd
-
-        calls = {key: forward(net, key[1]) for key, net in nets.items()}
+        calls = {key: _forward_call(net, key[1], device, *inputs[n]) for key, net in nets.items()}
         gemms = {dt: gemm_call(device, dt) for dt in float_dtypes}
         calls.update({(GEMM_KEY, dt): fn for dt, (fn, _) in gemms.items()})
         times = time_in_turns(calls, device, repeats, warmup)
         for dt, (_, flops) in gemms.items():
             gemm_tflops.setdefault(dt, []).append(flops / (statistics.median(times[(GEMM_KEY, dt)]) / 1e3) / 1e12)
-        if float_dtypes:
-            turns[GEMM_KEY, n] = times[(GEMM_KEY, float_dtypes[0])]
-        turns.update({(*key, n): times[key] for key in nets})
+        medians.update({(*key, n): statistics.median(times[key]) for key in nets})
         for block in blocks:
             for dtype in dtypes:
                 t = times[(block, dtype)]
@@ -181,36 +172,46 @@ def run_benchmark(preset: str = "orb", blocks=BLOCKS, sizes=(500, 1000, 2000, 40
     floors = {dt: {str(n): matmul_flops(models[blocks[0]], n) / (tflops[dt] * 1e12) * 1e3 for n in sizes}
               for dt in float_dtypes}
     out = {"device": device_description(device), "preset": preset, "repeats": repeats, "compiled": compile,
+           "heap_retained": heap_retained,
            "auto_dtype": auto_dtype, "results": results, "matmul_tflops": tflops,
            "matmul_floor_ms": floors, "matmul_floor_block": blocks[0],
-           "scaling": size_scaling(turns, [(b, dt) for b in blocks for dt in dtypes], sizes)}
+           "scaling": size_scaling({(b, dt): nets[b, dt] for b in blocks for dt in dtypes}, inputs, medians,
+                                   device, repeats, warmup)}
     if pipeline_sizes:
         out["pipeline"] = pipeline_cost(preset, pipeline_sizes, device, "auto", repeats=max(3, repeats // 2))
     return out
 
 
-def size_scaling(turns: dict, keys, sizes) -> list[dict]:
-    """How each (block, dtype) in ``keys`` grows from N = 1000 (the smallest N where 1000 was not
-    timed) to the largest N.
+def _random_inputs(cfg, n: int, device) -> tuple[torch.Tensor, torch.Tensor]:
+    """ORB-like inputs for ``n`` keypoints: (n, D) signs and (n, G) geometry, the same for every seed run."""
+    g = torch.Generator().manual_seed(n)
+    d = torch.randn(n, cfg.descriptor_dim, generator=g).sign().to(device)
+    k = (torch.randn(n, len(cfg.geometry), generator=g) * 0.5).to(device)
+    return d, k
 
-    ``turns`` maps (block, dtype, n) to the ms of every turn and (GEMM_KEY, n) to the ms of the
-    fixed-size reference GEMM timed in those same turns. ``ratio`` is the ratio of the median times;
-    the sizes were timed minutes apart, so a shared VM's drift in speed between them enters it
-    whole. ``drift_corrected`` divides each turn's time by the probe's in that turn (the same work
-    at every N, so what changes its time is the machine) before taking the medians (None without
-    a probe)."""
-    lo, hi = (1000 if 1000 in sizes else min(sizes)), max(sizes)
-    out = []
-    for block, dtype in keys:
-        t_lo, t_hi = turns[block, dtype, lo], turns[block, dtype, hi]
-        entry = {"block": block, "dtype": dtype, "from_n": lo, "to_n": hi,
-                 "ratio": statistics.median(t_hi) / statistics.median(t_lo), "drift_corrected": None}
-        if (GEMM_KEY, lo) in turns and (GEMM_KEY, hi) in turns:
-            rel = [statistics.median(a / g for a, g in zip(turns[block, dtype, n], turns[GEMM_KEY, n]))
-                   for n in (lo, hi)]
-            entry["drift_corrected"] = rel[1] / rel[0]
-        out.append(entry)
-    return out
+
+def _forward_call(net, dtype: str, device, d: torch.Tensor, k: torch.Tensor):
+    def fwd():
+        with torch.inference_mode(), _autocast(device, dtype):
+            net(d, k)
+    return fwd
+
+
+def size_scaling(nets: dict, inputs: dict, medians: dict, device, repeats: int, warmup: int) -> list[dict]:
+    """How each (block, dtype) network in ``nets`` grows from N = 1000 (the smallest N where 1000 was
+    not timed) to the largest N of ``inputs`` (n -> the inputs of that size).
+
+    ``ratio`` divides the medians of the size table (``medians``: (block, dtype, n) -> ms), timed
+    minutes apart, so a shared VM's drift in speed between them enters it whole. ``paired_ratio``
+    times the two sizes of every network again, in the same turns (:func:`time_in_turns`), and takes
+    the median of the per-turn ratios: drift slower than one turn cancels out."""
+    lo, hi = (1000 if 1000 in inputs else min(inputs)), max(inputs)
+    calls = {(key, n): _forward_call(net, key[1], device, *inputs[n]) for key, net in nets.items() for n in (lo, hi)}
+    times = time_in_turns(calls, device, repeats, warmup)
+    return [{"block": block, "dtype": dtype, "from_n": lo, "to_n": hi,
+             "ratio": medians[block, dtype, hi] / medians[block, dtype, lo],
+             "paired_ratio": paired_ratio(times[(block, dtype), hi], times[(block, dtype), lo])}
+            for block, dtype in nets]
 
 
 def pipeline_cost(preset: str, sizes, device, dtype: str = "auto", repeats: int = 5) -> list[dict]:
@@ -246,6 +247,7 @@ def pipeline_cost(preset: str, sizes, device, dtype: str = "auto", repeats: int 
 def markdown_table(res: dict) -> str:
     sizes = sorted({r["n"] for r in res["results"]})
     auto = f"; dtype=\"auto\" picks {res['auto_dtype']}" if res.get("auto_dtype") else ""
+    auto += "; freed memory kept in the heap (descpp.heap)" if res.get("heap_retained") else ""
     lines = [f"Device: {res['device']}" + (", torch.compile" if res.get("compiled") else "") + auto, "",
              "| block | dtype | params | " + " | ".join(f"N={n}" for n in sizes) + " |",
              "|---|---|---|" + "---|" * len(sizes)]
@@ -271,9 +273,8 @@ def markdown_table(res: dict) -> str:
     if res.get("scaling") and res["scaling"][0]["to_n"] > res["scaling"][0]["from_n"]:
         lines.append("")
         for sc in res["scaling"]:
-            corrected = "" if sc["drift_corrected"] is None else \
-                f" (drift-corrected by the GEMM timed in the same turns: {sc['drift_corrected']:.2f})"
-            lines.append(f"N={sc['to_n']} / N={sc['from_n']}, {sc['block']} {sc['dtype']}: {sc['ratio']:.2f}{corrected}")
+            lines.append(f"N={sc['to_n']} / N={sc['from_n']}, {sc['block']} {sc['dtype']}: {sc['paired_ratio']:.2f} "
+                         f"timed in the same turns ({sc['ratio']:.2f} from the table's medians)")
     for p in res.get("pipeline", []):
         lines.append(f"\nPipeline per frame, {p['keypoints']} keypoints ({p['dtype']}): extract "
                      f"{p['extract_ms']:.1f} ms + enhance {p['enhance_ms']:.1f} ms + match "

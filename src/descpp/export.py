@@ -83,7 +83,22 @@ def run_exported(path: str | Path, fmt: str, d: torch.Tensor, k: torch.Tensor,
         out = sess.run(["enhanced"], {"descriptors": d.numpy(), "keypoints": k.numpy()})[0]
         return torch.from_numpy(out)
     with torch.no_grad():
-        return torch.jit.load(str(path))(d, k)
+        return load_torchscript(path)(d, k)
+
+
+def load_torchscript(path: str | Path) -> torch.jit.ScriptModule:
+    """``torch.jit.load`` of an exported file. An int8 file packs its weights as it loads, for the
+    quantised engine set then: this loads it for the engine ``quantize_int8`` uses, so its output
+    bits are ``Enhancer(dtype="int8")``'s (under another engine ~0.05 % of them differ)."""
+    from .model.quantized import int8_engine
+
+    previous, engine = torch.backends.quantized.engine, int8_engine()
+    if engine is not None:
+        torch.backends.quantized.engine = engine
+    try:
+        return torch.jit.load(str(path))
+    finally:
+        torch.backends.quantized.engine = previous
 
 
 def compare_export(model: DescPP, path, fmt: str, n: int, runtime: str = "onnxruntime") -> dict:
