@@ -329,3 +329,31 @@ def test_training_with_jitter_resumes_bit_for_bit(photo_dir, tmp_path, jitter):
     plain.fit()
     assert any(not torch.equal(a, b) for a, b in zip(plain.model.state_dict().values(),
                                                      straight.model.state_dict().values()))
+
+
+def test_blind_geometry_starts_from_weights_that_saw_it_and_is_saved(photo_dir, tmp_path):
+    """A run may blind columns its init read; the weights it writes carry the blinding, so an
+    Enhancer of that file feeds the same zeros (and the state dict keeps the authors' keys)."""
+    from descpp import load_model, save_weights
+
+    start = load_model("orb", dropout=0.0)
+    with torch.no_grad():
+        for p in start.parameters():
+            p.add_(0.01 * torch.randn_like(p))
+    save_weights(start, tmp_path / "start.safetensors")
+    tr = Trainer(_cfg(photo_dir, tmp_path / "run", init=str(tmp_path / "start.safetensors"), dropout=0.0,
+                      blind_geometry="x,y,orientation", max_steps=1))
+    assert tr.model.config.blind_geometry == ("x", "y", "orientation")
+    assert set(tr.model.state_dict()) == set(start.state_dict())
+    tr.fit()
+    saved = load_model("orb", tmp_path / "run" / "model.safetensors")
+    assert saved.config.blind_geometry == ("x", "y", "orientation")
+    d, k = torch.randn(50, 256).sign(), torch.rand(50, 4) - 0.5
+    moved = k.clone()
+    moved[:, [0, 1, 3]] = torch.rand(50, 3) - 0.5   # positions and orientations change, scales stay
+    with torch.no_grad():
+        assert torch.equal(saved(d, k), saved(d, moved))
+        moved[:, 2] += 0.3
+        assert not torch.allclose(saved(d, k), saved(d, moved))   # the scale is still read
+    with pytest.raises(ValueError, match="blind_geometry"):
+        load_model("orb", blind_geometry=("z",))

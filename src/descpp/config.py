@@ -16,7 +16,9 @@ class ModelConfig:
     into Fourier-feature groups. ``binary`` presets output tanh values binarised by sign; float
     presets output unit vectors. ``pixel_offset`` is added to OpenCV-convention keypoints before
     normalisation: the coordinate convention the weights were trained with (0.5 for pycolmap/COLMAP,
-    whose top-left pixel centre is (0.5, 0.5)).
+    whose top-left pixel centre is (0.5, 0.5)). ``blind_geometry`` names geometry columns the
+    network is fed as zeros, whatever the extractor says: a network that cannot see positions and
+    orientations is unchanged by a camera roll except through the rows' Z-order.
     """
 
     preset: str
@@ -37,12 +39,17 @@ class ModelConfig:
     dropout: float = 0.1
     pixel_offset: float = 0.0
     scan_backend: str = "auto"
+    blind_geometry: tuple[str, ...] = ()
 
     def __post_init__(self):
         if self.block not in BLOCKS:
             raise ValueError(f"unknown context block {self.block!r}; choose from {BLOCKS}")
         if sum(self.lff_groups) != len(self.geometry):
             raise ValueError("lff_groups must cover the geometry columns exactly")
+        unknown = set(self.blind_geometry) - set(self.geometry)
+        if unknown:
+            raise ValueError(f"blind_geometry names {sorted(unknown)}, not geometry columns of {self.preset!r} "
+                             f"({', '.join(self.geometry)})")
         if not (len(self.lff_groups) == len(self.lff_dims) == len(self.lff_gammas)):
             raise ValueError("lff_groups, lff_dims and lff_gammas must have one entry per group")
         if any(d % 2 for d in self.lff_dims):

@@ -44,6 +44,9 @@ class DescPP(nn.Module):
             for _ in range(config.num_layers)
         ])
         self.final_proj = nn.Linear(d, d)
+        # not a parameter and not saved: the checkpoint keys stay the authors'
+        self.register_buffer("geometry_mask", torch.tensor([0.0 if c in config.blind_geometry else 1.0
+                                                            for c in config.geometry]), persistent=False)
         self.reset_to_identity()
 
     @torch.no_grad()
@@ -82,6 +85,8 @@ class DescPP(nn.Module):
         if not (torch.compiler.is_compiling() or torch.jit.is_tracing()) and descriptors.shape[1] == 0:
             out = descriptors.new_zeros(descriptors.shape, dtype=torch.float32)
             return out[0] if squeeze else out
+        if self.config.blind_geometry:
+            keypoints = keypoints * self.geometry_mask.to(keypoints.dtype)
         x = self.denc(descriptors) + self.kenc(keypoints)
         x = self.layer_norm(self.dropout(x))
         x = self.final_proj(self.attn_proj(x, mask)).float()  # the output activation runs in fp32

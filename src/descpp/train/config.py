@@ -51,6 +51,8 @@ class TrainConfig:
     clean_reference: bool = False   # homography data: photometric change on view B only
     geometry_jitter: bool = False   # each view's geometry inputs under a random similarity (rotation,
                                     # scale, shift) of the keypoint frame: inputs.jitter_geometry
+    blind_geometry: str | None = None  # comma-separated geometry columns the network is fed as zeros
+                                    # (ModelConfig.blind_geometry), e.g. "x,y,orientation"
     order_jitter: bool = False      # each view's rows in the Z-order of a randomly moved pixel frame
                                     # (roll, zoom, shift), as real views order them: inputs.jittered_zorder
     snapshot_every: int | None = None  # steps: also keep OUT/snapshots/step_XXXXXX.safetensors (weights)

@@ -13,6 +13,7 @@ import torch
 import torch.distributed as dist
 
 from ..api import load_model
+from ..model import DescPP
 from ..weights import save_weights
 from .config import TrainConfig
 from .objective import STAT_KEYS, pair_inputs, pair_objective
@@ -66,7 +67,13 @@ class Trainer:
         overrides = {"block": cfg.block}
         if cfg.dropout is not None:
             overrides["dropout"] = cfg.dropout
-        self.model = load_model(cfg.preset, cfg.init, **overrides).to(self.device).train()
+        self.model = load_model(cfg.preset, cfg.init, **overrides)
+        if cfg.blind_geometry is not None:  # may differ from the init's: the same weights, fed fewer columns
+            blind = tuple(c.strip() for c in cfg.blind_geometry.split(",") if c.strip())
+            state = self.model.state_dict()
+            self.model = DescPP(self.model.config.replace(blind_geometry=blind))
+            self.model.load_state_dict(state)
+        self.model = self.model.to(self.device).train()
         self.binary = self.model.config.binary
         self.opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
         self.dataset, self.n_pairs = make_dataset(cfg, Path(cfg.cache) if cfg.cache else self.out / "cache")
