@@ -67,7 +67,7 @@ def test_auto_takes_int8_when_faster_and_accurate(home, monkeypatch):
 
 
 def test_the_timer_runs_the_network_it_is_given_on_n_keypoints_in_the_dtype():
-    """time_forward calls the model (a warm-up plus ``repeats`` times) on (1, n, D) / (1, n, G)
+    """time_forward calls the model (a warm-up plus ``repeats`` times) on (n, D) / (n, G)
     inputs of the preset's kind, under bf16 autocast exactly when asked."""
     import torch
 
@@ -85,7 +85,7 @@ def test_the_timer_runs_the_network_it_is_given_on_n_keypoints_in_the_dtype():
     for dtype, autocast in (("fp32", False), ("bf16", True)):
         calls.clear()
         assert autotune.time_forward(Recording(), dtype, 37, repeats=2) >= 0
-        assert calls == [((1, 37, 256), (1, 37, 4), autocast, True)] * 3
+        assert calls == [((37, 256), (37, 4), autocast, True)] * 3
 
 
 def test_explicit_dtype_is_kept(home, monkeypatch):

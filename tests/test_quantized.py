@@ -56,7 +56,7 @@ def test_int8_fused_relu_and_engine_keep_the_outputs():
     """The fused LinearReLU on the preferred engine computes what plain dynamic Linear + ReLU does."""
     from torch.ao.quantization import per_channel_dynamic_qconfig, quantize_dynamic
 
-    from descpp.autotune import generated_inputs
+    from descpp.inputs import generated_inputs
 
     model = Enhancer("orb", device="cpu", dtype="fp32").model
     d, k = generated_inputs(model.config, 800, seed=5)

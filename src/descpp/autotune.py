@@ -22,6 +22,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .inputs import generated_inputs
+
 SIZES = (1000, 2000)
 
 
@@ -59,14 +61,6 @@ INT8_MIN_BITS = 0.99      # binary presets: fraction of output bits int8 must sh
 INT8_MIN_COSINE = 0.999   # float presets: mean cosine between int8 and fp32 descriptors
 
 
-def generated_inputs(config, n: int, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
-    """(1, n, D) descriptors (signs or unit vectors) and (1, n, G) geometry in the network's ranges."""
-    g = torch.Generator().manual_seed(seed)
-    d = torch.randn(1, n, config.descriptor_dim, generator=g)
-    d = d.sign() if config.binary else torch.nn.functional.normalize(d, dim=-1)
-    return d, torch.rand(1, n, len(config.geometry), generator=g) - 0.5
-
-
 def candidates(device: torch.device) -> list[str]:
     """The dtypes worth timing on ``device``."""
     if device.type != "cpu":
@@ -83,7 +77,7 @@ def int8_agreement(model, quantized, n: int = 1000) -> float:
 
     d, k = generated_inputs(model.config, n, seed=1)
     with torch.inference_mode():
-        a, b = model(d, k)[0].float().numpy(), quantized(d, k)[0].float().numpy()
+        a, b = model(d, k).float().numpy(), quantized(d, k).float().numpy()
     return 1.0 - output_change(a, b, model.config.binary)
 
 

@@ -22,6 +22,7 @@ from .api import load_model
 from .autotune import cpu_model
 from .config import BLOCKS
 from .heap import retain_freed_memory
+from .inputs import generated_inputs
 from .model.compiled import compile_model
 
 
@@ -145,7 +146,7 @@ def run_benchmark(preset: str = "orb", blocks=BLOCKS, sizes=(500, 1000, 2000, 40
         nets[("aft", "fp32")] = compile_model(models["aft"], device) if compile else models["aft"]
     float_dtypes = [dt for dt in dtypes if dt != "int8"]
     cfg = models[blocks[0]].config  # one preset: every block takes the same inputs
-    inputs = {n: _random_inputs(cfg, n, device) for n in sizes}
+    inputs = {n: tuple(t.to(device) for t in generated_inputs(cfg, n, seed=n)) for n in sizes}
     for n in tqdm(sizes, desc="bench", disable=not progress):
         calls = {key: _forward_call(net, key[1], device, *inputs[n]) for key, net in nets.items()}
         gemms = {dt: gemm_call(device, dt) for dt in float_dtypes}
@@ -180,14 +181,6 @@ def run_benchmark(preset: str = "orb", blocks=BLOCKS, sizes=(500, 1000, 2000, 40
     if pipeline_sizes:
         out["pipeline"] = pipeline_cost(preset, pipeline_sizes, device, "auto", repeats=max(3, repeats // 2))
     return out
-
-
-def _random_inputs(cfg, n: int, device) -> tuple[torch.Tensor, torch.Tensor]:
-    """ORB-like inputs for ``n`` keypoints: (n, D) signs and (n, G) geometry, the same for every seed run."""
-    g = torch.Generator().manual_seed(n)
-    d = torch.randn(n, cfg.descriptor_dim, generator=g).sign().to(device)
-    k = (torch.randn(n, len(cfg.geometry), generator=g) * 0.5).to(device)
-    return d, k
 
 
 def _forward_call(net, dtype: str, device, d: torch.Tensor, k: torch.Tensor):

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import torch
 
+from .inputs import generated_inputs
 from .model import DescPP
 
 
@@ -24,21 +25,12 @@ class _Single(torch.nn.Module):
         return self.model(descriptors, keypoints)
 
 
-def example_inputs(model: DescPP, n: int = 64, seed: int = 0):
-    cfg = model.config
-    g = torch.Generator().manual_seed(seed)
-    d = torch.randn(n, cfg.descriptor_dim, generator=g)
-    d = d.sign() if cfg.binary else torch.nn.functional.normalize(d, dim=-1)
-    k = torch.randn(n, len(cfg.geometry), generator=g) * 0.5
-    return d, k
-
-
 def export_onnx(model: DescPP, out: str | Path, opset: int = 18) -> Path:
     """Write an ONNX graph with a dynamic keypoint count."""
     model = model.eval().set_scan_backend("torch")
     wrapper = _Single(model).eval()
     n = torch.export.Dim("num_keypoints", min=1, max=1 << 20)
-    torch.onnx.export(wrapper, example_inputs(model), str(out), dynamo=True, opset_version=opset,
+    torch.onnx.export(wrapper, generated_inputs(model.config, 64), str(out), dynamo=True, opset_version=opset,
                       input_names=["descriptors", "keypoints"], output_names=["enhanced"],
                       dynamic_shapes={"descriptors": {0: n}, "keypoints": {0: n}},
                       external_data=False, optimize=True, verbose=False)
@@ -59,7 +51,7 @@ def export_torchscript(model: DescPP, out: str | Path, scan: str = "op") -> Path
         raise ValueError(f"scan must be 'op' or 'chunked', got {scan!r}")
     model = model.eval().set_scan_backend("op" if scan == "op" else "torch")
     with torch.no_grad():
-        traced = torch.jit.trace(_Single(model), example_inputs(model), check_trace=False)
+        traced = torch.jit.trace(_Single(model), generated_inputs(model.config, 64), check_trace=False)
     traced.save(str(out))
     model.set_scan_backend("auto")
     return Path(out)
@@ -103,7 +95,7 @@ def load_torchscript(path: str | Path) -> torch.jit.ScriptModule:
 
 def compare_export(model: DescPP, path, fmt: str, n: int, runtime: str = "onnxruntime") -> dict:
     """Agreement of the exported graph with PyTorch at N = ``n`` (bit agreement / min cosine)."""
-    d, k = example_inputs(model, n, seed=n)
+    d, k = generated_inputs(model.config, n, seed=n)
     with torch.no_grad():
         ref = model.set_scan_backend("auto")(d, k)
     out = run_exported(path, fmt, d, k, runtime)

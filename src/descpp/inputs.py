@@ -14,6 +14,16 @@ from .config import ModelConfig
 from .zorder import inverse_permutation, zorder_permutation
 
 
+def generated_inputs(config: ModelConfig, n: int, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+    """Network-ready inputs for ``n`` made-up keypoints, the same for the same ``seed``: (n, D)
+    descriptors (signs for binary presets, unit vectors otherwise) and (n, G) geometry uniform in
+    [-0.5, 0.5), the range of normalised positions. For timing, tracing and agreement checks."""
+    g = torch.Generator().manual_seed(seed)
+    d = torch.randn(n, config.descriptor_dim, generator=g)
+    d = d.sign() if config.binary else torch.nn.functional.normalize(d, dim=-1)
+    return d, torch.rand(n, len(config.geometry), generator=g) - 0.5
+
+
 def normalize_keypoints(xy: np.ndarray, image_size) -> np.ndarray:
     """SuperGlue-style ``(p - c) / (0.7 * max(W, H))`` with ``c = (W/2, H/2)``, in float32."""
     w, h = float(image_size[0]), float(image_size[1])
