@@ -1,6 +1,8 @@
 """Absolute trajectory error with SE(3) Umeyama alignment (evo when installed, else our own)."""
 from __future__ import annotations
 
+import importlib.util
+
 import numpy as np
 
 
@@ -22,12 +24,7 @@ def umeyama(src: np.ndarray, dst: np.ndarray, with_scale: bool = False):
 def ate_rmse(estimate: np.ndarray, reference: np.ndarray, use_evo: bool | None = None) -> float:
     """ATE RMSE (metres) of camera positions after SE(3) alignment; (N, 4, 4) camera-to-world poses."""
     if use_evo is None:
-        try:
-            import evo  # noqa: F401  (only whether it imports)
-
-            use_evo = True
-        except ImportError:
-            use_evo = False
+        use_evo = importlib.util.find_spec("evo") is not None
     if use_evo:
         return _ate_evo(estimate, reference)
     p, q = estimate[:, :3, 3], reference[:, :3, 3]
