@@ -14,7 +14,7 @@ ROOT = Path(__file__).resolve().parents[1] / "src" / "descpp"
 # ``cli`` module (and the ``descpp.cli`` package) is a command layer on top of everything.
 LAYERS = [
     {"descpp.version", "descpp.config", "descpp.binary", "descpp.zorder", "descpp.preset_map",
-     "descpp.hub", "descpp.output", "descpp.render", "descpp.matching"},
+     "descpp.hub", "descpp.output", "descpp.render", "descpp.matching", "descpp.heap"},
     {"descpp.ops"},
     {"descpp.model"},
     {"descpp.weights", "descpp.autotune", "descpp.inputs"},
