@@ -159,6 +159,20 @@ def test_changes_parse_and_validate():
         parse_change("shear:3")
     with pytest.raises(ValueError, match="tilt"):
         Change("tilt", 95)
+    with pytest.raises(ValueError, match="crop"):
+        Change("crop", 1.5)
+    assert "crop" not in {c.family for c in DEFAULT_CHANGES}
+
+
+def test_crop_keeps_the_pixels_of_its_rectangle_and_blacks_out_the_rest():
+    from descpp.eval.invariance import Change
+
+    image = np.random.default_rng(0).integers(1, 255, (100, 200, 3)).astype(np.uint8)
+    view, H = Change("crop", 0.25).apply(image, np.random.default_rng(0))
+    assert np.array_equal(H, np.eye(3))
+    assert np.array_equal(view[25:75, 50:150], image[25:75, 50:150])     # half of each side: a quarter
+    kept = (view != 0).any(-1)
+    assert kept.sum() == 50 * 100 and not kept[:25].any() and not kept[:, :50].any()
 
 
 class _PoseDependentEnhancer:

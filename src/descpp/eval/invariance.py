@@ -3,7 +3,9 @@
 ORB and SIFT are invariant to in-plane rotation and (within their pyramids) to scale by
 construction; an enhancer that reads keypoint geometry can lose that. Each photo of a folder is
 paired with views made by a single change — zoom, in-plane rotation, out-of-plane tilt (a camera
-orbiting the plane) or a photometric change — and every method matches the photo against each view
+orbiting the plane), a photometric change, or (on request) a crop: the same pixels with all but a
+centred rectangle blacked out, so that only the *context* of the surviving keypoints changes, as
+it does at the cut-off corners of a rotation or outside a zoom — and every method matches the photo against each view
 (mutual nearest neighbours). A row's figure is the MMA@t over the photos, the D2-Net measure of
 ``eval.hpatches``; an enhanced method is compared with the raw extractor it enhances.
 """
@@ -22,13 +24,14 @@ from ..matching import match, output_change
 from ..methods import Method, parse_method
 from .hpatches import THRESHOLDS, FeatureCache, pair_accuracy
 
-FAMILIES = ("zoom", "rotation", "tilt", "photometric")
+FAMILIES = ("zoom", "rotation", "tilt", "photometric", "crop")
 
 
 @dataclass(frozen=True)
 class Change:
     """A single transformation: ``zoom`` (factor), ``rotation`` / ``tilt`` (degrees), ``photometric``
-    (strength in (0, 1], :func:`~descpp.data.augment.photometric`)."""
+    (strength in (0, 1], :func:`~descpp.data.augment.photometric`), ``crop`` (the fraction of the
+    image's area kept, in (0, 1]: a centred rectangle of the image's aspect; not a default row)."""
 
     family: str
     value: float
@@ -40,10 +43,12 @@ class Change:
             raise ValueError(f"tilt must be in [0, 90) degrees, got {self.value}")
         if self.family in ("zoom", "photometric") and not self.value > 0:
             raise ValueError(f"{self.family} must be > 0, got {self.value}")
+        if self.family == "crop" and not 0 < self.value <= 1:
+            raise ValueError(f"crop keeps a fraction of the area in (0, 1], got {self.value}")
 
     @property
     def label(self) -> str:
-        unit = {"zoom": "x", "rotation": " deg", "tilt": " deg", "photometric": ""}[self.family]
+        unit = {"zoom": "x", "rotation": " deg", "tilt": " deg", "photometric": "", "crop": " of the area"}[self.family]
         return f"{self.family} {self.value:g}{unit}"
 
     def apply(self, image: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -52,6 +57,12 @@ class Change:
         h, w = image.shape[:2]
         if self.family == "photometric":
             return photometric(image, rng, self.value), np.eye(3)
+        if self.family == "crop":
+            side = np.sqrt(self.value)
+            y0, x0 = int(round(h * (1 - side) / 2)), int(round(w * (1 - side) / 2))
+            view = np.zeros_like(image)
+            view[y0:h - y0, x0:w - x0] = image[y0:h - y0, x0:w - x0]
+            return view, np.eye(3)
         H = orbit_homography(w, h, rotation_deg=self.value if self.family == "rotation" else 0.0,
                              zoom=self.value if self.family == "zoom" else 1.0,
                              tilt_deg=self.value if self.family == "tilt" else 0.0,
@@ -222,7 +233,7 @@ def plot_invariance(results: dict, out: str | Path, t: int = 3):
                     label=name)
         ax.set_title(fam)
         ax.set_xlabel({"zoom": "factor", "rotation": "degrees", "tilt": "degrees",
-                       "photometric": "strength"}[fam])
+                       "photometric": "strength", "crop": "area kept"}[fam])
         ax.set_ylim(0, 1)
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel(f"MMA@{t}")
