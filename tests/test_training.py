@@ -43,22 +43,31 @@ def test_resume_continues_bit_for_bit(photo_dir, tmp_path):
     assert all(np.isfinite(r["loss"]) for r in log)
 
 
-def test_steps_report_their_parts_and_cached_pairs_skip_extraction(photo_dir, tmp_path):
+def test_steps_report_their_parts_and_cached_pairs_skip_extraction(photo_dir, tmp_path, monkeypatch):
     """Each step's record splits its time into data, forward, loss, backward and optimiser; the
-    second epoch reads the first epoch's pairs from the cache instead of extracting them again."""
+    second epoch reads the first epoch's pairs from the cache instead of extracting them again
+    (counted: a timed comparison fails on a busy machine)."""
+    import descpp.data.homography_pairs as pairs
+
+    extracted, real = [], pairs.get_extractor
+
+    def counting(name):
+        extractor = real(name)
+        return lambda image: extracted.append(1) or extractor(image)
+
+    monkeypatch.setattr(pairs, "get_extractor", counting)
     tr = Trainer(_cfg(photo_dir, tmp_path, epochs=2, resample=False, crop=256, max_keypoints=300))
-    records = []
+    records, counts = [], []
     for _ in range(4):
         t0 = time.perf_counter()
         records.append((tr.train_step(), time.perf_counter() - t0))
+        counts.append(len(extracted))
     for record, wall in records:
         parts = record["time_s"]
         assert set(parts) == {"data", "forward", "loss", "backward", "optimiser"}
         assert all(v >= 0 for v in parts.values()) and sum(parts.values()) <= wall
         assert parts["forward"] > 0 and parts["backward"] > 0
-    first = np.mean([r["time_s"]["data"] for r, _ in records[:2]])   # extraction of 4 pairs
-    second = np.mean([r["time_s"]["data"] for r, _ in records[2:]])  # the same 4 pairs, cached
-    assert second < first / 2, (first, second)
+    assert counts == [4, 8, 8, 8]  # epoch 1: 2 steps x 2 pairs x 2 views; epoch 2: all from the cache
 
 
 def test_training_reduces_the_loss_on_a_fixed_batch(photo_dir, tmp_path):
