@@ -4,9 +4,10 @@ glibc serves an allocation above its mmap threshold (128 KiB, rising with use to
 with fresh pages from ``mmap`` and unmaps them again when it is freed. A forward pass at
 N = 8000 keypoints makes tensors of 8-33 MB, so every call faults tens of thousands of zeroed pages
 in again: about 24,000 minor page faults a call for the int8 ORB network on AMD EPYC, 2,400 at
-N = 1000. Raising the mmap and trim thresholds keeps those pages in the heap for the next call:
-there the N = 8000 pass took 0.83-0.92x the time in int8 and 0.89-0.93x in fp32 (three alternating
-pairs of processes, docs/runtime.md). The price is that the process keeps its peak heap (for the ORB network at
+N = 1000. Raising the mmap and trim thresholds keeps those pages in the heap for the next call
+(about a tenth of the faults remain). In one set of alternating processes the N = 8000 pass took
+0.83-0.92x the time; in a second the spread between processes (±25 %) hid any difference
+(docs/runtime.md, ``benchmarks/heap_ab.py``). The price is that the process keeps its peak heap (for the ORB network at
 N = 8000 a few hundred MB) instead of returning it to the system between calls.
 
 The thresholds are process-wide: :class:`descpp.Enhancer` raises them on CPU unless told not to
