@@ -24,8 +24,9 @@ def probe(mode: str, sizes: list[int], repeats: int, threads: int) -> dict:
     import torch
 
     from descpp.api import load_model
-    from descpp.bench import paired_ratio, time_in_turns
+    from descpp.bench import forward_call, paired_ratio, time_in_turns
     from descpp.heap import retain_freed_memory
+    from descpp.inputs import generated_inputs
     from descpp.model.quantized import quantize_int8
 
     if mode == "retained" and not retain_freed_memory():
@@ -33,18 +34,11 @@ def probe(mode: str, sizes: list[int], repeats: int, threads: int) -> dict:
     torch.set_num_threads(threads)
     fp32 = load_model("orb", block="mamba-afts")  # as descpp bench: the shapes, not the weights, set the time
     nets = {"int8": quantize_int8(fp32), "fp32": fp32, "aft": load_model("orb", block="aft")}
-    calls = {}
-    for n in sizes:
-        g = torch.Generator().manual_seed(n)
-        d = torch.randn(n, fp32.config.descriptor_dim, generator=g).sign()
-        k = torch.randn(n, len(fp32.config.geometry), generator=g) * 0.5
-        for name, net in nets.items():
-            def call(net=net, d=d, k=k):
-                with torch.inference_mode():
-                    net(d, k)
-            calls[name, n] = call
+    cpu = torch.device("cpu")
+    inputs = {n: generated_inputs(fp32.config, n, seed=n) for n in sizes}  # the bench's inputs
+    calls = {(name, n): forward_call(net, "fp32", cpu, *inputs[n]) for name, net in nets.items() for n in sizes}
     f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-    times = time_in_turns(calls, torch.device("cpu"), repeats, warmup=2)
+    times = time_in_turns(calls, cpu, repeats, warmup=2)
     out = {"mode": mode, "minor_faults": resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0}
     for n in sizes:
         out[str(n)] = {name: {"median_ms": statistics.median(times[name, n]),

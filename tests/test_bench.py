@@ -122,7 +122,7 @@ def test_size_scaling_times_both_sizes_in_the_same_turns(monkeypatch):
                 times[name].append((clock["t"] - t0) * 1e3)
         return times
 
-    monkeypatch.setattr(bench, "_forward_call", fake_forward)
+    monkeypatch.setattr(bench, "forward_call", fake_forward)
     monkeypatch.setattr(bench, "time_in_turns", fake_turns)
     cost.update({500: 1.0, 1000: 2.0, 8000: 16.0})
     inputs = {n: (torch.zeros(n, 1), torch.zeros(n, 1)) for n in (500, 8000, 1000)}

@@ -148,7 +148,7 @@ def run_benchmark(preset: str = "orb", blocks=BLOCKS, sizes=(500, 1000, 2000, 40
     cfg = models[blocks[0]].config  # one preset: every block takes the same inputs
     inputs = {n: tuple(t.to(device) for t in generated_inputs(cfg, n, seed=n)) for n in sizes}
     for n in tqdm(sizes, desc="bench", disable=not progress):
-        calls = {key: _forward_call(net, key[1], device, *inputs[n]) for key, net in nets.items()}
+        calls = {key: forward_call(net, key[1], device, *inputs[n]) for key, net in nets.items()}
         gemms = {dt: gemm_call(device, dt) for dt in float_dtypes}
         calls.update({(GEMM_KEY, dt): fn for dt, (fn, _) in gemms.items()})
         times = time_in_turns(calls, device, repeats, warmup)
@@ -183,7 +183,9 @@ def run_benchmark(preset: str = "orb", blocks=BLOCKS, sizes=(500, 1000, 2000, 40
     return out
 
 
-def _forward_call(net, dtype: str, device, d: torch.Tensor, k: torch.Tensor):
+def forward_call(net, dtype: str, device, d: torch.Tensor, k: torch.Tensor):
+    """A zero-argument call of ``net`` on (N, D) / (N, G) inputs, in ``dtype`` (bf16: under
+    autocast; pass an int8 network itself for int8), without autograd: what the bench times."""
     def fwd():
         with torch.inference_mode(), _autocast(device, dtype):
             net(d, k)
@@ -199,7 +201,7 @@ def size_scaling(nets: dict, inputs: dict, medians: dict, device, repeats: int, 
     times the two sizes of every network again, in the same turns (:func:`time_in_turns`), and takes
     the median of the per-turn ratios: drift slower than one turn cancels out."""
     lo, hi = (1000 if 1000 in inputs else min(inputs)), max(inputs)
-    calls = {(key, n): _forward_call(net, key[1], device, *inputs[n]) for key, net in nets.items() for n in (lo, hi)}
+    calls = {(key, n): forward_call(net, key[1], device, *inputs[n]) for key, net in nets.items() for n in (lo, hi)}
     times = time_in_turns(calls, device, repeats, warmup)
     return [{"block": block, "dtype": dtype, "from_n": lo, "to_n": hi,
              "ratio": medians[block, dtype, hi] / medians[block, dtype, lo],
