@@ -170,3 +170,45 @@ def test_compiled_enhancer_gives_the_eager_bits():
         a, b = eager.enhance(feats)["descriptors"], compiled.enhance(feats)["descriptors"]
         agree = 1.0 if n == 0 else float((unpack_bits(a) == unpack_bits(b)).mean())
         assert a.shape == (n, 32) and agree >= 0.999, (n, agree)
+
+
+def test_local_frame_geometry_ignores_a_roll_zoom_and_shift_of_the_keypoints():
+    from descpp.inputs import local_frame_geometry
+
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(0, 640, (300, 2))
+    scales = 1.2 ** rng.integers(0, 8, 300).astype(float)
+    oris = rng.uniform(0, 2 * np.pi, 300)
+    base = local_frame_geometry(xy, scales, oris)
+    theta, s = 1.1, 1.7
+    rot = np.array([[np.cos(theta), -np.sin(theta)], [np.sin(theta), np.cos(theta)]])
+    moved = local_frame_geometry(s * xy @ rot.T + [40.0, -25.0], s * scales, np.mod(oris + theta, 2 * np.pi))
+    assert np.abs(base[:, :3] - moved[:, :3]).max() < 1e-4
+    assert np.abs(np.angle(np.exp(1j * (base[:, 3] - moved[:, 3])))).max() < 1e-4
+    assert np.abs(base[:, :2]).max() <= 0.5 and (base[:, 3] >= 0).all() and (base[:, 3] < 2 * np.pi).all()
+    assert np.abs(base[:, :2]).mean() > 0.05  # not all zero: the neighbourhoods differ
+    # duplicated positions (one point at two pyramid levels) and tiny sets stay finite
+    dup = local_frame_geometry(np.repeat(xy[:5], 2, axis=0), np.ones(10), np.zeros(10))
+    assert np.isfinite(dup).all()
+    assert local_frame_geometry(xy[:1], scales[:1], oris[:1]).tolist() == [[0.0, 0.0, 1.0, 0.0]]
+    assert local_frame_geometry(xy[:0], scales[:0], oris[:0]).shape == (0, 4)
+
+
+def test_a_local_frame_network_barely_changes_when_the_camera_rolls_its_keypoints():
+    """Same descriptors, keypoints turned 90 degrees with the image: an image-frame network's bits
+    change, a local-frame one's do not (the AFT block reads no order, so the geometry is all that moves)."""
+    from descpp.config import get_config
+
+    w = 480
+    feats = random_features(400, size=(w, w), seed=1)
+    x, y = feats["keypoints"].T
+    turned = dict(feats, keypoints=np.c_[w - 1 - y, x].astype(np.float32),
+                  oris=np.mod(feats["oris"] + np.pi / 2, 2 * np.pi).astype(np.float32))
+    changed = {}
+    for frame in ("image", "local"):
+        enh = Enhancer.from_model(random_model("orb", seed=3, block="aft", geometry_frame=frame), device="cpu")
+        a, b = (unpack_bits(enh.enhance(f)["descriptors"]) for f in (feats, turned))
+        changed[frame] = float(np.mean(a != b))
+    assert changed["image"] > 0.002 and changed["local"] < 1e-4, changed
+    with pytest.raises(ValueError, match="x, y, scale, orientation"):
+        get_config("superpoint", geometry_frame="local")

@@ -366,3 +366,16 @@ def test_blind_geometry_starts_from_weights_that_saw_it_and_is_saved(photo_dir, 
         assert not torch.allclose(saved(d, k), saved(d, moved))   # the scale is still read
     with pytest.raises(ValueError, match="blind_geometry"):
         load_model("orb", blind_geometry=("z",))
+
+
+def test_a_run_in_the_local_frame_saves_it_and_its_file_refuses_export(photo_dir, tmp_path):
+    from descpp import load_model
+    from descpp.export import export_torchscript
+
+    tr = Trainer(_cfg(photo_dir, tmp_path / "run", geometry_frame="local", max_steps=1))
+    assert tr.model.config.geometry_frame == "local"
+    tr.fit()
+    saved = load_model("orb", tmp_path / "run" / "model.safetensors")
+    assert saved.config.geometry_frame == "local"
+    with pytest.raises(ValueError, match="local-frame"):
+        export_torchscript(saved, tmp_path / "m.pt")

@@ -6,6 +6,7 @@ import json
 from dataclasses import dataclass
 
 BLOCKS = ("mamba-afts", "aft", "transformer", "mamba")
+GEOMETRY_FRAMES = ("image", "local")
 
 
 @dataclass(frozen=True)
@@ -18,7 +19,11 @@ class ModelConfig:
     normalisation: the coordinate convention the weights were trained with (0.5 for pycolmap/COLMAP,
     whose top-left pixel centre is (0.5, 0.5)). ``blind_geometry`` names geometry columns the
     network is fed as zeros, whatever the extractor says: a network that cannot see positions and
-    orientations is unchanged by a camera roll except through the rows' Z-order.
+    orientations is unchanged by a camera roll except through the rows' Z-order. ``geometry_frame``
+    says in which frame the geometry columns are given: ``"image"`` (the paper's: positions in the
+    image, the extractor's scale and orientation) or ``"local"`` (each keypoint's neighbourhood in
+    its own frame, :func:`descpp.inputs.local_frame_geometry`: unchanged by a roll, zoom or shift
+    of the image); the checkpoint keys are the same for both.
     """
 
     preset: str
@@ -40,6 +45,7 @@ class ModelConfig:
     pixel_offset: float = 0.0
     scan_backend: str = "auto"
     blind_geometry: tuple[str, ...] = ()
+    geometry_frame: str = "image"
 
     def __post_init__(self):
         if self.block not in BLOCKS:
@@ -50,6 +56,11 @@ class ModelConfig:
         if unknown:
             raise ValueError(f"blind_geometry names {sorted(unknown)}, not geometry columns of {self.preset!r} "
                              f"({', '.join(self.geometry)})")
+        if self.geometry_frame not in GEOMETRY_FRAMES:
+            raise ValueError(f"unknown geometry_frame {self.geometry_frame!r}; choose from {GEOMETRY_FRAMES}")
+        if self.geometry_frame == "local" and tuple(self.geometry) != ("x", "y", "scale", "orientation"):
+            raise ValueError(f"geometry_frame 'local' needs the columns x, y, scale, orientation; preset "
+                             f"{self.preset!r} has {', '.join(self.geometry)}")
         if not (len(self.lff_groups) == len(self.lff_dims) == len(self.lff_gammas)):
             raise ValueError("lff_groups, lff_dims and lff_gammas must have one entry per group")
         if any(d % 2 for d in self.lff_dims):

@@ -25,8 +25,16 @@ class _Single(torch.nn.Module):
         return self.model(descriptors, keypoints)
 
 
+def _check_image_frame(model: DescPP) -> None:
+    """The graph's callers (the C++ kit) compute image-frame geometry inputs only."""
+    if model.config.geometry_frame != "image":
+        raise ValueError(f"these weights read {model.config.geometry_frame}-frame geometry, which the C++ kit "
+                         "does not compute: only image-frame networks can be exported")
+
+
 def export_onnx(model: DescPP, out: str | Path, opset: int = 18) -> Path:
     """Write an ONNX graph with a dynamic keypoint count."""
+    _check_image_frame(model)
     model = model.eval().set_scan_backend("torch")
     wrapper = _Single(model).eval()
     n = torch.export.Dim("num_keypoints", min=1, max=1 << 20)
@@ -49,6 +57,7 @@ def export_torchscript(model: DescPP, out: str | Path, scan: str = "op") -> Path
     """
     if scan not in ("op", "chunked"):
         raise ValueError(f"scan must be 'op' or 'chunked', got {scan!r}")
+    _check_image_frame(model)
     model = model.eval().set_scan_backend("op" if scan == "op" else "torch")
     with torch.no_grad():
         traced = torch.jit.trace(_Single(model), generated_inputs(model.config, 64), check_trace=False)

@@ -31,6 +31,53 @@ def normalize_keypoints(xy: np.ndarray, image_size) -> np.ndarray:
     return (xy - np.array([w / 2, h / 2], np.float32)) / np.float32(0.7 * max(w, h))
 
 
+LOCAL_NEIGHBOURS = 16
+
+
+def orientation_low(config: ModelConfig) -> float:
+    """Lower end of the preset's orientation range: ORB gives [0, 2 pi), SIFT [-pi, pi)."""
+    return 0.0 if config.preset == "orb" else -np.pi
+
+
+def local_frame_geometry(xy: np.ndarray, scales: np.ndarray, oris: np.ndarray, low: float = 0.0,
+                         k: int = LOCAL_NEIGHBOURS) -> np.ndarray:
+    """Each keypoint's neighbourhood in its own frame: (N, 4) float32 columns x, y, scale, orientation.
+
+    With the ``k`` nearest other keypoints (pixel distance; all others when fewer): x, y are the
+    mean offset to them, turned by minus the keypoint's orientation and divided by their mean
+    distance, times 0.5 (within [-0.5, 0.5], the range of normalised image positions); scale is
+    the keypoint's scale over the neighbours' median; orientation is the direction of the mean
+    of the neighbours' orientations relative to its own, in ``[low, low + 2 pi)``. A roll, zoom or
+    shift of the image moves every position, scale and orientation alike and changes none of
+    these, so a network fed them keeps the extractor's invariances, as far as the same
+    neighbours are detected. ``xy`` (N, 2) pixels, ``scales`` (N,), ``oris`` (N,) radians.
+    """
+    from scipy.spatial import cKDTree
+
+    n = len(xy)
+    out = np.zeros((n, 4), np.float32)
+    out[:, 2] = 1.0
+    out[:, 3] = np.mod(-low, 2 * np.pi) + low
+    k = min(k, n - 1)
+    if k < 1:
+        return out
+    xy = np.asarray(xy, np.float64)
+    _, idx = cKDTree(xy).query(xy, k=k + 1)
+    # drop each keypoint itself, wherever ties with duplicates put it among its k + 1 nearest
+    others = idx != np.arange(n)[:, None]
+    idx = np.take_along_axis(idx, np.argsort(~others, axis=1, kind="stable")[:, :k], axis=1)
+    offset = xy[idx] - xy[:, None, :]                                     # (N, k, 2)
+    mean_dist = np.linalg.norm(offset, axis=2).mean(axis=1)
+    v = offset.mean(axis=1) / np.maximum(mean_dist, 1e-6)[:, None]
+    c, s = np.cos(oris), np.sin(oris)
+    out[:, 0] = 0.5 * (c * v[:, 0] + s * v[:, 1])
+    out[:, 1] = 0.5 * (-s * v[:, 0] + c * v[:, 1])
+    out[:, 2] = scales / np.maximum(np.median(scales[idx], axis=1), 1e-12)
+    rel = np.exp(1j * (oris[idx] - oris[:, None])).mean(axis=1)
+    out[:, 3] = np.mod(np.angle(rel) - low, 2 * np.pi) + low
+    return out
+
+
 def prepare_inputs(config: ModelConfig, features: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Validate raw features and make the network inputs.
 
@@ -50,8 +97,12 @@ def prepare_inputs(config: ModelConfig, features: Mapping[str, Any]) -> tuple[np
     _check_inside(xy, size)
     desc = _network_descriptors(config, as_numpy(features["descriptors"], "descriptors"), n)
     xy = xy + np.float32(config.pixel_offset)
-    geo = np.concatenate([normalize_keypoints(xy, size).reshape(n, 2),
-                          *(c[:, None] for c in _geometry_columns(config, features, n))], axis=1)
+    columns = _geometry_columns(config, features, n)
+    if config.geometry_frame == "local":  # the config guarantees the columns scale, orientation
+        geo = local_frame_geometry(xy, *columns, low=orientation_low(config))
+    else:
+        geo = np.concatenate([normalize_keypoints(xy, size).reshape(n, 2), *(c[:, None] for c in columns)],
+                             axis=1)
     perm = zorder_permutation(xy)
     return desc[perm], geo[perm], perm
 
@@ -121,7 +172,10 @@ def jitter_geometry(geo: np.ndarray, config, rng: np.random.Generator) -> np.nda
     ``orientation`` columns plus theta (wrapped as the preset's extractor gives them: ORB [0, 2 pi),
     SIFT [-pi, pi)). The image content stays as it is, so a network that reads absolute position,
     orientation or scale sees the same keypoints under other coordinates: training on it teaches
-    that they carry no information (ORB and SIFT are invariant to them by construction)."""
+    that they carry no information (ORB and SIFT are invariant to them by construction). Inputs in
+    the ``local`` frame are unchanged by any such move, so they are returned as they are."""
+    if config.geometry_frame == "local":
+        return geo.copy()
     theta = rng.uniform(-np.pi, np.pi)
     s = float(np.exp(rng.uniform(-np.log(1.5), np.log(1.5))))
     c, si = np.cos(theta), np.sin(theta)
@@ -131,7 +185,7 @@ def jitter_geometry(geo: np.ndarray, config, rng: np.random.Generator) -> np.nda
         if name == "scale":
             out[:, j] = geo[:, j] * s
         elif name == "orientation":
-            low = 0.0 if config.preset == "orb" else -np.pi
+            low = orientation_low(config)
             out[:, j] = np.mod(geo[:, j] + theta - low, 2 * np.pi) + low
     return out.astype(np.float32)
 

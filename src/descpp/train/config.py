@@ -53,6 +53,7 @@ class TrainConfig:
                                     # scale, shift) of the keypoint frame: inputs.jitter_geometry
     blind_geometry: str | None = None  # comma-separated geometry columns the network is fed as zeros
                                     # (ModelConfig.blind_geometry), e.g. "x,y,orientation"
+    geometry_frame: str | None = None  # "image" or "local" (ModelConfig.geometry_frame; None: the init's)
     order_jitter: bool = False      # each view's rows in the Z-order of a randomly moved pixel frame
                                     # (roll, zoom, shift), as real views order them: inputs.jittered_zorder
     snapshot_every: int | None = None  # steps: also keep OUT/snapshots/step_XXXXXX.safetensors (weights)

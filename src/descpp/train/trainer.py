@@ -68,10 +68,14 @@ class Trainer:
         if cfg.dropout is not None:
             overrides["dropout"] = cfg.dropout
         self.model = load_model(cfg.preset, cfg.init, **overrides)
-        if cfg.blind_geometry is not None:  # may differ from the init's: the same weights, fed fewer columns
-            blind = tuple(c.strip() for c in cfg.blind_geometry.split(",") if c.strip())
+        inputs = {}  # may differ from the init's: the same weights, fed other geometry inputs
+        if cfg.blind_geometry is not None:
+            inputs["blind_geometry"] = tuple(c.strip() for c in cfg.blind_geometry.split(",") if c.strip())
+        if cfg.geometry_frame is not None:
+            inputs["geometry_frame"] = cfg.geometry_frame
+        if inputs:
             state = self.model.state_dict()
-            self.model = DescPP(self.model.config.replace(blind_geometry=blind))
+            self.model = DescPP(self.model.config.replace(**inputs))
             self.model.load_state_dict(state)
         self.model = self.model.to(self.device).train()
         self.binary = self.model.config.binary
