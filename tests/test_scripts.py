@@ -48,3 +48,20 @@ def test_frame_oracle_input_moves_touch_one_part_of_the_frame():
     shifted = oracle.moved_inputs(geo, "shift", 0.2)
     np.testing.assert_allclose(shifted[:, :2] - geo[:, :2], 0.2, atol=1e-6)
     assert np.array_equal(oracle.moved_inputs(geo, "scale", 1.5)[:, :2], geo[:, :2])
+
+
+def test_zoom_oracle_changes_nothing_for_the_identity_and_maps_the_frame_back(photo_dir):
+    from descpp import Enhancer
+
+    oracle = _load("zoom_oracle")
+    H = np.diag([2.0, 2.0, 1.0]) @ np.array([[1, 0, -100.0], [0, 1, -80.0], [0, 0, 1]])
+    feats = {"keypoints": np.array([[0.0, 0.0], [200.0, 100.0]], np.float32), "scales": np.array([2.0, 4.0]),
+             "image_size": np.array([400, 300])}
+    moved = oracle.in_reference_frame(feats, H, 2.0, (400, 300))
+    np.testing.assert_allclose(moved["keypoints"], [[100, 80], [200, 130]], atol=1e-4)
+    np.testing.assert_allclose(moved["scales"], [1.0, 2.0])
+    images = sorted(Path(photo_dir).iterdir())[:1]
+    res = oracle.evaluate(Enhancer("orb", weights=None, dtype="fp32"), images, n_features=300)
+    assert res["zooms"] == [1.4, 1.6, 2.0] and min(res["raw"]) > 0.05
+    for way in oracle.WAYS[1:]:
+        assert res[way] == pytest.approx(res["raw"]), way
