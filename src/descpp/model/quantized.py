@@ -43,9 +43,10 @@ def int8_layers(model: nn.Module) -> list[str]:
             if type(m) is nn.Linear and not name.endswith(FLOAT_LAYERS)]
 
 
-def linear_relu_pairs(model: nn.Module) -> list[list[str]]:
-    """[Linear, ReLU] name pairs of ``int8_layers`` followed by a ReLU in the same Sequential."""
-    names = set(int8_layers(model))
+def linear_relu_pairs(model: nn.Module, names: list[str] | None = None) -> list[list[str]]:
+    """[Linear, ReLU] name pairs of ``names`` (default: ``int8_layers``) followed by a ReLU in the
+    same Sequential."""
+    names = set(int8_layers(model) if names is None else names)
     return [[f"{name}.{i}", f"{name}.{i + 1}"] for name, m in model.named_modules() if isinstance(m, nn.Sequential)
             for i in range(len(m) - 1) if f"{name}.{i}" in names and type(m[i + 1]) is nn.ReLU]
 
@@ -63,7 +64,7 @@ def quantize_int8(model: nn.Module) -> nn.Module:
 
     source = copy.deepcopy(model).cpu().eval()
     names = int8_layers(source)  # a fused pair keeps its Linear's name
-    source = fuse_modules(source, linear_relu_pairs(source))
+    source = fuse_modules(source, linear_relu_pairs(source, names))
     previous = torch.backends.quantized.engine
     torch.backends.quantized.engine = engine  # the weights are packed for the engine set now
     try:
