@@ -32,6 +32,7 @@ import numpy as np
 
 from descpp import Enhancer
 from descpp.binary import pack_bits
+from descpp.data.augment import warp_points
 from descpp.data.images import read_image
 from descpp.eval.hpatches import THRESHOLDS, pair_accuracy
 from descpp.features import extract
@@ -42,8 +43,7 @@ from descpp.zorder import inverse_permutation, zorder_permutation
 
 def to_reference(xy: np.ndarray, H: np.ndarray) -> np.ndarray:
     """Target keypoints (N, 2) mapped into the reference image by the inverse of H (ref -> target)."""
-    p = np.c_[xy, np.ones(len(xy))] @ np.linalg.inv(H).T
-    return p[:, :2] / p[:, 2:3]
+    return warp_points(np.linalg.inv(H), xy)
 
 
 def enhanced_in_reference_frame(enhancer, feats: dict, H: np.ndarray, ref_size) -> tuple[np.ndarray, np.ndarray]:

@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from descpp import Enhancer
+from descpp.data.augment import warp_points
 from descpp.data.images import limit_side, list_images, read_image
 from descpp.eval.hpatches import THRESHOLDS, FeatureCache, pair_accuracy
 from descpp.eval.invariance import DEFAULT_CHANGES
@@ -35,9 +36,8 @@ WAYS = ("raw", "own", "scale / zoom", "reference frame")
 
 def in_reference_frame(feats: dict, H: np.ndarray, zoom: float, ref_size) -> dict:
     """The zoomed view's features with scales / zoom and keypoints mapped back by H^-1."""
-    xy = np.asarray(feats["keypoints"], np.float64)
-    p = np.c_[xy, np.ones(len(xy))] @ np.linalg.inv(H).T
-    return dict(feats, keypoints=(p[:, :2] / p[:, 2:]).astype(np.float32), image_size=np.asarray(ref_size),
+    back = warp_points(np.linalg.inv(H), feats["keypoints"])
+    return dict(feats, keypoints=back.astype(np.float32), image_size=np.asarray(ref_size),
                 scales=np.asarray(feats["scales"]) / zoom)
 
 
@@ -52,8 +52,8 @@ def evaluate(enhancer, images: list[Path], n_features: int, cache_dir: Path | No
     acc = {w: np.zeros(len(rows)) for w in WAYS}
     for j, path in enumerate(images):
         img = limit_side(read_image(path), max_side)
-        rng = np.random.default_rng([seed, j])  # the invariance table's draws, every change in order
-        views = [c.apply(img, rng) for c in DEFAULT_CHANGES]
+        rng = np.random.default_rng([seed, j])  # the invariance table's draws: the changes in order,
+        views = [c.apply(img, rng) for c in DEFAULT_CHANGES[:rows[-1][0] + 1]]  # up to the last zoom row
         tag = f"{j:04d}-{path.stem}"
         ref = cache.get(method.raw_cache_key(), tag, "ref", lambda: extractor(img))
         e_ref = enhancer.enhance(ref)["descriptors"]
