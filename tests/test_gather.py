@@ -1,4 +1,6 @@
 """Gathering training photos: reserved and evaluation images never get in, helpers and duplicates are skipped."""
+from pathlib import Path
+
 import cv2
 import numpy as np
 import pytest
@@ -66,3 +68,55 @@ def test_sources_record_where_each_image_came_from(tmp_path):
     assert pool_makeup(tmp_path / "out") == {"pkg-a": 2}
     cv2.imwrite(str(tmp_path / "out" / "extra.png"), _photo(5))
     assert pool_makeup(tmp_path / "out") == {"pkg-a": 2, "unknown": 1}
+
+
+def _deb(tmp_path, package, images):
+    """A minimal Debian archive named ``package`` holding ``images`` under usr/share/<package>/."""
+    import shutil
+    import subprocess
+
+    if shutil.which("dpkg-deb") is None:
+        pytest.skip("dpkg-deb not available")
+    root = tmp_path / f"{package}-root"
+    (root / "DEBIAN").mkdir(parents=True)
+    (root / "DEBIAN" / "control").write_text(
+        f"Package: {package}\nVersion: 1.0\nArchitecture: all\nMaintainer: t <t@example.org>\nDescription: test\n")
+    share = root / "usr" / "share" / package
+    share.mkdir(parents=True)
+    for name, img in images.items():
+        cv2.imwrite(str(share / name), img)
+    deb = tmp_path / f"{package}_1.0_all.deb"
+    subprocess.run(["dpkg-deb", "--build", "--root-owner-group", str(root), str(deb)], check=True,
+                   capture_output=True)
+    return deb
+
+
+def test_gather_reads_downloaded_deb_archives_without_installing(tmp_path):
+    import json
+
+    from descpp.cli import main
+
+    deb = _deb(tmp_path, "descpp-test-photos", {"street.png": _photo(1), "room.jpg": _photo(2),
+                                                "tiny.png": _photo(3, (100, 100))})
+    out = tmp_path / "pool"
+    assert main(["data", "gather", "--package", str(deb), "--out", str(out), "--json"]) == 0
+    sources = json.loads((out / "sources.json").read_text())
+    assert len(sources) == 2 and {v["package"] for v in sources.values()} == {"descpp-test-photos"}
+    assert sorted(Path(v["path"]).name for v in sources.values()) == ["room.jpg", "street.png"]
+    # A second run reuses the unpacked archive and keeps the same files.
+    assert main(["data", "gather", "--package", str(deb), "--out", str(out), "--json"]) == 0
+    assert json.loads((out / "sources.json").read_text()) == sources
+
+
+def test_reserved_packages_are_refused_as_deb_archives_too(tmp_path):
+    from descpp.data.gather import deb_files
+
+    deb = _deb(tmp_path, "gnome-backgrounds", {"a.png": _photo(1)})
+    with pytest.raises(ValueError, match="reserved for independent evaluation"):
+        deb_files(deb, tmp_path / "staging")
+    assert not (tmp_path / "staging").exists()
+    (tmp_path / "not.deb").write_text("hello")
+    with pytest.raises(ValueError, match="not a Debian archive"):
+        deb_files(tmp_path / "not.deb", tmp_path / "staging")
+    with pytest.raises(ValueError, match="does not exist"):
+        deb_files(tmp_path / "missing.deb", tmp_path / "staging")

@@ -27,10 +27,12 @@ def register(sub):
     sm.add_argument("--illumination", type=float, default=1.0, help="per-view photometric change, 0..1")
     sm.add_argument("--seed", type=int, default=0)
     sm.set_defaults(func=run_synth_megadepth)
-    g = sub.add_parser("gather", help="collect training photos from installed Debian packages")
+    g = sub.add_parser("gather", help="collect training photos from Debian packages")
     g.add_argument("--out", required=True, help="training folder to fill")
     g.add_argument("--package", action="append", default=None,
-                   help="Debian package to read images from (repeatable; default: game/desktop artwork, opencv-doc)")
+                   help="Debian package to read images from, installed (a name) or downloaded (a .deb file from "
+                        "`apt-get download NAME`, read without installing); repeatable; default: game/desktop "
+                        "artwork, opencv-doc")
     g.add_argument("--val-out", default=None, help="move --val-count held-out validation images here")
     g.add_argument("--val-count", type=int, default=0)
     g.add_argument("--exclude", action="append", default=[],
@@ -38,7 +40,7 @@ def register(sub):
     g.add_argument("--include", default=None,
                    help="keep only candidate files whose path matches this regular expression")
     g.add_argument("--staging", default=None,
-                   help="where images inside the packages' Qt resource bundles (.rcc) are unpacked "
+                   help="where .deb archives and the packages' Qt resource bundles (.rcc) are unpacked "
                         "(default: OUT/../staging)")
     g.add_argument("--max-images", type=int, default=None)
     g.add_argument("--min-side", type=int, default=256)
@@ -67,10 +69,13 @@ def run_synth_megadepth(args) -> int:
 
 
 def run_gather(args) -> int:
-    from .gather import DEFAULT_PACKAGES, gather, package_files, split_holdout, write_sources
+    from .gather import DEFAULT_PACKAGES, deb_files, gather, package_files, split_holdout, write_sources
 
     staging = Path(args.staging) if args.staging else Path(args.out).resolve().parent / "staging"
-    package_of = {f: pkg for pkg in (args.package or DEFAULT_PACKAGES) for f in package_files(pkg, staging)}
+    package_of = {}
+    for spec in args.package or DEFAULT_PACKAGES:
+        pkg, owned = deb_files(spec, staging) if spec.endswith(".deb") else (spec, package_files(spec, staging))
+        package_of.update({f: pkg for f in owned})
     files = sorted(package_of)
     if args.include:
         files = [f for f in files if re.search(args.include, str(f))]

@@ -1,4 +1,5 @@
-"""Gather training photos from installed Debian packages (game and desktop artwork, docs).
+"""Gather training photos from Debian packages (game and desktop artwork, docs, photo libraries),
+installed or downloaded as ``.deb`` archives.
 
 Packages reserved for independent evaluation are refused, and every kept image is
 de-duplicated by content (a 64-bit difference hash of the grey image) against the others and
@@ -64,6 +65,38 @@ def package_files(package: str, staging: str | Path | None = None) -> list[Path]
         for bundle in (p for p in owned if p.suffix == ".rcc"):
             files += _unpack_rcc_images(bundle, Path(staging) / package / bundle.stem)
     return sorted(files)
+
+
+def deb_files(deb: str | Path, staging: str | Path) -> tuple[str, list[Path]]:
+    """The package name and image files of a downloaded Debian archive (``apt-get download NAME``).
+
+    The archive is unpacked into ``staging/deb/<package>/`` without installing it, so packages whose
+    dependencies are heavy (a KDE or Squeak application with a photo library) give their images
+    without those; Qt resource bundles inside are unpacked as in :func:`package_files`.
+    """
+    deb = Path(deb)
+    if not deb.is_file():
+        raise ValueError(f"Debian archive {deb} does not exist")
+    try:
+        field = subprocess.run(["dpkg-deb", "--field", str(deb), "Package"], capture_output=True, text=True,
+                               check=True).stdout.strip()
+    except FileNotFoundError as e:
+        raise RuntimeError("dpkg-deb not found: reading .deb archives needs a Debian system") from e
+    except subprocess.CalledProcessError as e:
+        raise ValueError(f"{deb} is not a Debian archive: {e.stderr.strip()}") from e
+    if field in RESERVED_PACKAGES:
+        raise ValueError(f"{field} is reserved for independent evaluation and cannot be used for training")
+    root = Path(staging) / "deb" / field
+    marker = root / ".unpacked"
+    if not marker.is_file():  # unpacked once; a marker, since an interrupted unpack leaves the folder
+        root.mkdir(parents=True, exist_ok=True)
+        subprocess.run(["dpkg-deb", "--extract", str(deb), str(root)], check=True)
+        marker.write_text(deb.name)
+    owned = [p for p in root.rglob("*") if p.is_file() and p != marker]
+    files = [p for p in owned if p.suffix.lower() in IMAGE_SUFFIXES]
+    for bundle in (p for p in owned if p.suffix == ".rcc"):
+        files += _unpack_rcc_images(bundle, root / "rcc" / bundle.stem)
+    return field, sorted(files)
 
 
 def _unpack_rcc_images(bundle: Path, folder: Path) -> list[Path]:
