@@ -120,3 +120,21 @@ def test_reserved_packages_are_refused_as_deb_archives_too(tmp_path):
         deb_files(tmp_path / "not.deb", tmp_path / "staging")
     with pytest.raises(ValueError, match="does not exist"):
         deb_files(tmp_path / "missing.deb", tmp_path / "staging")
+
+
+def test_images_opencv_refuses_to_decode_are_skipped_not_fatal(tmp_path):
+    """OpenCV raises (rather than returning None) on images over OPENCV_IO_MAX_IMAGE_PIXELS."""
+    import os
+    import subprocess
+    import sys
+
+    src = tmp_path / "src"
+    src.mkdir()
+    cv2.imwrite(str(src / "huge.png"), _photo(1, (1600, 1600)))  # over the limit below
+    cv2.imwrite(str(src / "photo.png"), _photo(2))
+    code = ("import sys; from pathlib import Path; from descpp.data.gather import gather; "
+            "r = gather(sorted(Path(sys.argv[1]).iterdir()), sys.argv[2], progress=False); print(r.skipped)")
+    env = dict(os.environ, OPENCV_IO_MAX_IMAGE_PIXELS=str(1450 * 1450))  # scikit-image's photos still load
+    out = subprocess.run([sys.executable, "-c", code, str(src), str(tmp_path / "out")], env=env,
+                         capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "{'unreadable': 1}"

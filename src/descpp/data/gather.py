@@ -172,7 +172,10 @@ def gather(files, out: str | Path, min_side: int = 256, max_side: int = 1024, ma
         if HELPER_MAP.search(path.name):
             report.skip("helper map (name)")
             continue
-        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        try:
+            img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        except cv2.error:  # OpenCV refuses images over its pixel limit (a gigapixel test image) by raising
+            img = None
         if img is None:
             report.skip("unreadable")
             continue
