@@ -73,7 +73,11 @@ def run_select(args) -> int:
 
 def register_curves(sub):
     p = sub.add_parser("curves", help="plot learning curves of training runs side by side")
-    p.add_argument("runs", nargs="+", help="training output folders (NAME=FOLDER to label one)")
+    p.add_argument("runs", nargs="+", help="training output folders or metrics .jsonl files (NAME=FOLDER to "
+                                           "label one; with --chain, NAME=FOLDER@PAIRS after the first)")
+    p.add_argument("--chain", action="store_true",
+                   help="the runs are one line, each started from the one before at @PAIRS of its pairs: "
+                        "draw them on one axis of pairs since the first began")
     p.add_argument("--plot", default=None, help="write the PNG here")
     p.add_argument("--window", type=int, default=25, help="steps per training AP ratio point")
     p.add_argument("--json", default=None, help="write the curves as JSON ('-' for stdout)")
@@ -81,14 +85,24 @@ def register_curves(sub):
 
 
 def run_curves(args) -> int:
-    from .curves import SPLITS, curve, plot_curves, read_run
+    from .curves import SPLITS, chain, curve, plot_curves, read_run
 
-    runs = {}
-    for spec in args.runs:
+    runs, starts = {}, []
+    for k, spec in enumerate(args.runs):
         name, _, folder = spec.rpartition("=") if "=" in spec else (Path(spec).name, "", spec)
+        start = 0
+        if args.chain and k:
+            folder, at, pairs = folder.rpartition("@")
+            if not at or not pairs.isdigit():
+                raise SystemExit(f"descpp curves --chain: {spec!r} needs @PAIRS, the pairs of the run before "
+                                 "that it started from")
+            start = int(pairs)
         runs[name] = curve(read_run(folder), args.window)
+        starts.append(start)
+    if args.chain:
+        runs = dict(zip(runs, chain(list(zip(runs.values(), starts)))))
     if args.plot:
-        plot_curves(runs, args.plot)
+        plot_curves(runs, args.plot, log_x=not args.chain)
     if args.json == "-":
         print(json.dumps(runs, indent=2))
         return 0

@@ -8,10 +8,11 @@ from ..eval.hpatches import SPLITS
 
 
 def read_run(run: str | Path) -> list[dict]:
-    """The records of ``RUN/metrics.jsonl`` (a resumed run may repeat steps: the last one wins)."""
-    path = Path(run) / "metrics.jsonl"
+    """The records of ``RUN/metrics.jsonl``, or of a metrics ``.jsonl`` file kept elsewhere (a
+    campaign's committed copy); a resumed run may repeat steps: the last one wins."""
+    path = Path(run) if str(run).endswith(".jsonl") else Path(run) / "metrics.jsonl"
     if not path.is_file():
-        raise FileNotFoundError(f"no metrics.jsonl in {run}")
+        raise FileNotFoundError(f"no metrics file {path}")
     by_step: dict[int, dict] = {}
     for line in path.read_text().splitlines():
         if line.strip():
@@ -46,8 +47,30 @@ def curve(records: list[dict], window: int = 25) -> dict:
     return {"validation": val, "ap_ratio": ratio}
 
 
-def plot_curves(runs: dict[str, dict], out: str | Path, title: str = "Desc++ learning curves"):
-    """Three panels: validation RG@5 overall, per half (i / v), and the training AP ratio."""
+def chain(segments: list[tuple[dict, int]]) -> list[dict]:
+    """Curves of runs that each continued the one before, on one axis of pairs since the first began.
+
+    ``segments``: ``[(curve, start)]`` in order, ``start`` the pairs of the previous run whose weights
+    the run started from (ignored for the first). A run's points after the pairs its successor started
+    from are dropped: they belong to a branch the line did not take.
+    """
+    out, offset = [], 0
+    for k, (c, start) in enumerate(segments):
+        if k:
+            prev = out[-1]
+            end = max((p["pairs"] for pts in prev.values() for p in pts), default=offset) - offset
+            if start > end:
+                raise ValueError(f"run {k} starts at {start} pairs, past the {end} of the run before")
+            offset += start
+            out[-1] = {key: [p for p in pts if p["pairs"] <= offset] for key, pts in prev.items()}
+        out.append({key: [dict(p, pairs=p["pairs"] + offset) for p in pts] for key, pts in c.items()})
+    return out
+
+
+def plot_curves(runs: dict[str, dict], out: str | Path, title: str = "Desc++ learning curves",
+                log_x: bool = True):
+    """Three panels: validation RG@5 overall, per half (i / v), and the training AP ratio (``log_x``
+    False for a chained line, whose later runs start thousands of pairs in)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -65,8 +88,9 @@ def plot_curves(runs: dict[str, dict], out: str | Path, title: str = "Desc++ lea
         axes[2].plot([p["pairs"] for p in r], [p["ratio"] for p in r], "-", color=color, label=name)
     for ax, ylabel in zip(axes, ("validation RG@5 overall (%)", "validation RG@5 per half (%)",
                                  "training AP ratio (enhanced / raw)")):
-        ax.set_xscale("log")
-        ax.set_xlabel("training pairs seen (step 0 drawn at 1)")
+        if log_x:
+            ax.set_xscale("log")
+        ax.set_xlabel("training pairs seen (step 0 drawn at 1)" if log_x else "training pairs since the line began")
         ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)
         ax.axhline(1.0 if "ratio" in ylabel else 0.0, color="k", lw=0.8)
