@@ -1,4 +1,4 @@
-"""What does an ORB network lose under zoom: the scale input, or the whole keypoint frame?
+"""What does an ORB or SIFT network lose under zoom: the scale input, or the whole keypoint frame?
 
 On the zoom rows of ``descpp eval invariance`` (the same photos, views and cached raw features), the
 zoomed view's keypoints are enhanced three ways and matched (mutual nearest neighbour) against the
@@ -42,9 +42,10 @@ def in_reference_frame(feats: dict, H: np.ndarray, zoom: float, ref_size) -> dic
 
 
 def evaluate(enhancer, images: list[Path], n_features: int, cache_dir: Path | None = None,
-             seed: int = 0, max_side: int = 640) -> dict[str, list[float]]:
-    """MMA@3 per zoom row (in DEFAULT_CHANGES' order) of raw ORB and the three ways, averaged over images."""
-    method = Method("orb", "orb", n_features=n_features)
+             seed: int = 0, max_side: int = 640, preset: str = "orb") -> dict[str, list[float]]:
+    """MMA@3 per zoom row (in DEFAULT_CHANGES' order) of the raw extractor and the three ways, averaged
+    over images."""
+    method = Method(preset, preset, n_features=n_features)
     extractor, _ = method.build()
     cache = FeatureCache(cache_dir / f"inv-s{seed}-m{max_side}" if cache_dir else None)
     rows = [(r, c) for r, c in enumerate(DEFAULT_CHANGES) if c.family == "zoom"]
@@ -75,7 +76,8 @@ def evaluate(enhancer, images: list[Path], n_features: int, cache_dir: Path | No
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("images", type=Path, help="folder of photos (as descpp eval invariance --images)")
-    ap.add_argument("--weights", action="append", required=True, help="NAME=FILE ('default': the shipped ORB weights)")
+    ap.add_argument("--weights", action="append", required=True, help="NAME=FILE ('default': the shipped weights)")
+    ap.add_argument("--preset", choices=("orb", "sift"), default="orb")
     ap.add_argument("--n-features", type=int, default=2000)
     ap.add_argument("--cache", type=Path, default=None, help="descpp eval invariance's --cache: reuse its features")
     ap.add_argument("--json", default=None, help="write the results here")
@@ -84,9 +86,10 @@ def main() -> int:
     results = {}
     for spec in args.weights:
         name, _, path = spec.partition("=")
-        res = evaluate(Enhancer("orb", weights=path, dtype="fp32"), images, args.n_features, args.cache)
+        res = evaluate(Enhancer(args.preset, weights=path, dtype="fp32"), images, args.n_features, args.cache,
+                       preset=args.preset)
         results[name] = res
-        print(f"{name} ({len(images)} photos, ORB {args.n_features}), MMA@3 change against raw at zoom "
+        print(f"{name} ({len(images)} photos, {args.preset.upper()} {args.n_features}), MMA@3 change against raw at zoom "
               + " / ".join(f"{z:g}x" for z in res["zooms"]))
         for way in WAYS[1:]:
             print(f"  {way:16s} " + " / ".join(f"{e - r:+.4f}" for e, r in zip(res[way], res["raw"])))

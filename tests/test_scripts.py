@@ -50,8 +50,12 @@ def test_frame_oracle_input_moves_touch_one_part_of_the_frame():
     assert np.array_equal(oracle.moved_inputs(geo, "scale", 1.5)[:, :2], geo[:, :2])
 
 
-def test_zoom_oracle_changes_nothing_for_the_identity_and_maps_the_frame_back(photo_dir):
+@pytest.mark.parametrize("preset", ["orb", "sift"])
+def test_zoom_oracle_changes_nothing_for_the_identity_and_maps_the_frame_back(photo_dir, preset):
     from descpp import Enhancer
+
+    if preset == "sift":
+        pytest.importorskip("pycolmap")
 
     oracle = _load("zoom_oracle")
     H = np.diag([2.0, 2.0, 1.0]) @ np.array([[1, 0, -100.0], [0, 1, -80.0], [0, 0, 1]])
@@ -61,7 +65,11 @@ def test_zoom_oracle_changes_nothing_for_the_identity_and_maps_the_frame_back(ph
     np.testing.assert_allclose(moved["keypoints"], [[100, 80], [200, 130]], atol=1e-4)
     np.testing.assert_allclose(moved["scales"], [1.0, 2.0])
     images = sorted(Path(photo_dir).iterdir())[:1]
-    res = oracle.evaluate(Enhancer("orb", weights=None, dtype="fp32"), images, n_features=300)
+    res = oracle.evaluate(Enhancer(preset, weights=None, dtype="fp32"), images, n_features=300, preset=preset)
     assert res["zooms"] == [1.4, 1.6, 2.0] and min(res["raw"]) > 0.05
-    for way in oracle.WAYS[1:]:
-        assert res[way] == pytest.approx(res["raw"]), way
+    # The untrained network ignores the geometry, so the three ways agree; for ORB it also gives the raw
+    # bits back (for SIFT it gives normalize(x - mean(x)), not the raw vectors).
+    for way in oracle.WAYS[2:]:
+        assert res[way] == pytest.approx(res["own"]), way
+    if preset == "orb":
+        assert res["own"] == pytest.approx(res["raw"])
