@@ -10,6 +10,8 @@ from pathlib import Path
 class TrainConfig:
     preset: str = "orb"
     data: str = ""                  # "homography:DIR" or "megadepth:ROOT"
+    mix_data: str | None = None     # "KIND:WHERE@SHARE": that share of the pairs from a second source, e.g.
+                                    # "megadepth:ROOT@0.25" (depth pairs beside --data's homography pairs)
     out: str = "runs/train"
     val: str | None = None          # folder of held-out images for the per-epoch MMA
     block: str = "mamba-afts"
@@ -79,6 +81,20 @@ class TrainConfig:
             raise ValueError(f"bf16 must be true, false or 'auto', got {self.bf16!r}")
         if not 0.0 <= float(self.identity_fraction) <= 1.0:
             raise ValueError(f"identity_fraction must be in [0, 1], got {self.identity_fraction}")
+        if self.mix_data is not None:
+            self.mix_source()
+
+    def mix_source(self) -> tuple[str, float]:
+        """``mix_data`` split into the source (``KIND:WHERE``) and its share of the pairs."""
+        source, at, share = str(self.mix_data).rpartition("@")
+        try:
+            value = float(share) if at and ":" in source else None
+        except ValueError:
+            value = None
+        if value is None or not 0.0 < value < 1.0:
+            raise ValueError(f"mix_data must be KIND:WHERE@SHARE with SHARE in (0, 1), e.g. "
+                             f"megadepth:runs/depth@0.25; got {self.mix_data!r}")
+        return source, value
 
     def autocast_bf16(self, device) -> bool:
         """Whether training steps on ``device`` (a torch.device) run under bf16 autocast."""

@@ -29,7 +29,20 @@ def lr_factor(step: int, warmup: int, total: int, min_ratio: float) -> float:
 
 
 def make_dataset(cfg: TrainConfig, cache_dir: Path):
-    kind, _, where = cfg.data.partition(":")
+    """The training pairs of ``cfg.data`` (with ``cfg.mix_data``'s share from a second source) and the
+    pairs of an epoch."""
+    dataset, n_pairs = _source(cfg, cfg.data, cache_dir)
+    if cfg.mix_data is None:
+        return dataset, n_pairs
+    from ..data.mixed_pairs import MixedPairs
+
+    spec, share = cfg.mix_source()
+    other, _ = _source(cfg, spec, cache_dir / "mix")
+    return MixedPairs(dataset, other, share, cfg.seed), n_pairs
+
+
+def _source(cfg: TrainConfig, spec: str, cache_dir: Path):
+    kind, _, where = spec.partition(":")
     extractor = {"orb": "orb", "sift": "sift"}.get(cfg.preset)
     if extractor is None:
         raise ValueError(f"training needs an extractor for preset {cfg.preset!r}; orb and sift have one")
@@ -48,7 +61,7 @@ def make_dataset(cfg: TrainConfig, cache_dir: Path):
         ds = MegaDepthPairs(where, extractor=extractor, crop=cfg.crop, max_keypoints=cfg.max_keypoints,
                             seed=cfg.seed, allow_pickle=cfg.megadepth_allow_pickle)
         return ds, len(ds)
-    raise ValueError(f"--data must be 'homography:DIR' or 'megadepth:ROOT', got {cfg.data!r}")
+    raise ValueError(f"training data must be 'homography:DIR' or 'megadepth:ROOT', got {spec!r}")
 
 
 class Trainer:
