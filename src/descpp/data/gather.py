@@ -94,8 +94,8 @@ def deb_files(deb: str | Path, staging: str | Path) -> tuple[str, list[Path]]:
         marker.write_text(deb.name)
     owned = [p for p in root.rglob("*") if p.is_file() and p != marker]
     files = [p for p in owned if p.suffix.lower() in IMAGE_SUFFIXES]
-    for bundle in (p for p in owned if p.suffix == ".rcc"):
-        files += _unpack_rcc_images(bundle, root / "rcc" / bundle.stem)
+    for bundle in (p for p in owned if p.suffix == ".rcc"):  # beside the unpacked tree, not inside it
+        files += _unpack_rcc_images(bundle, Path(staging) / "deb-rcc" / field / bundle.stem)
     return field, sorted(files)
 
 
