@@ -1,4 +1,6 @@
 """Gathering training photos: reserved and evaluation images never get in, helpers and duplicates are skipped."""
+import struct
+import zlib
 from pathlib import Path
 
 import cv2
@@ -70,8 +72,9 @@ def test_sources_record_where_each_image_came_from(tmp_path):
     assert pool_makeup(tmp_path / "out") == {"pkg-a": 2, "unknown": 1}
 
 
-def _deb(tmp_path, package, images):
-    """A minimal Debian archive named ``package`` holding ``images`` under usr/share/<package>/."""
+def _deb(tmp_path, package, images, files=None):
+    """A minimal Debian archive named ``package`` holding ``images`` (and ``files``: name -> bytes) under
+    usr/share/<package>/."""
     import shutil
     import subprocess
 
@@ -85,6 +88,8 @@ def _deb(tmp_path, package, images):
     share.mkdir(parents=True)
     for name, img in images.items():
         cv2.imwrite(str(share / name), img)
+    for name, data in (files or {}).items():
+        (share / name).write_bytes(data)
     deb = tmp_path / f"{package}_1.0_all.deb"
     subprocess.run(["dpkg-deb", "--build", "--root-owner-group", str(root), str(deb)], check=True,
                    capture_output=True)
@@ -138,3 +143,61 @@ def test_images_opencv_refuses_to_decode_are_skipped_not_fatal(tmp_path):
     out = subprocess.run([sys.executable, "-c", code, str(src), str(tmp_path / "out")], env=env,
                          capture_output=True, text=True, check=True).stdout
     assert out.strip() == "{'unreadable': 1}"
+
+
+def _rcc(version: int, files: dict[str, tuple[bytes, bool]]) -> bytes:
+    """A Qt resource bundle as rcc writes it: root -> one directory 'res' -> the files."""
+    names, name_at = b"", {}
+    for n in ["res", *files]:
+        name_at[n] = len(names)
+        utf = n.encode("utf-16-be")
+        names += struct.pack(">HI", len(n), 0) + utf
+    data, data_at = b"", {}
+    for n, (payload, compress) in files.items():
+        blob = struct.pack(">I", len(payload)) + zlib.compress(payload) if compress else payload
+        data_at[n] = len(data)
+        data += struct.pack(">I", len(blob)) + blob
+    extra = b"" if version == 1 else b"\0" * 8
+    tree = struct.pack(">IHII", 0, 2, 1, 1) + extra                # root: 1 child at index 1
+    tree += struct.pack(">IHII", name_at["res"], 2, len(files), 2) + extra
+    for n, (_, compress) in files.items():
+        tree += struct.pack(">IHHHI", name_at[n], 1 if compress else 0, 0, 0, data_at[n]) + extra
+    head = 20 if version < 3 else 24
+    t, d = head, head + len(tree)
+    nm = d + len(data)
+    header = b"qres" + struct.pack(">IIII", version, t, d, nm) + (b"\0\0\0\0" if version >= 3 else b"")
+    return header + tree + data + names
+
+
+@pytest.mark.parametrize("version", [1, 2, 3])
+def test_qt_resource_bundles_are_read(tmp_path, version):
+    from descpp.data.gather import _unpack_rcc_images
+    from descpp.data.qt_resources import rcc_files
+
+    png = b"\x89PNG fake image bytes" * 10
+    path = tmp_path / "a.rcc"
+    path.write_bytes(_rcc(version, {"x.png": (png, True), "notes.txt": (b"hello", False)}))
+    assert rcc_files(path) == {"/res/x.png": png, "/res/notes.txt": b"hello"}
+    written = _unpack_rcc_images(path, tmp_path / "out")
+    assert [p.relative_to(tmp_path / "out").as_posix() for p in written] == ["res/x.png"]
+    assert written[0].read_bytes() == png
+    (tmp_path / "bad.rcc").write_bytes(b"nope" * 10)
+    with pytest.raises(ValueError, match="qres"):
+        rcc_files(tmp_path / "bad.rcc")
+
+
+def test_qt_bundles_inside_deb_archives_are_read_once(tmp_path):
+    from descpp.data.gather import deb_files
+
+    ok, png = cv2.imencode(".png", _photo(4))
+    bundle = _rcc(2, {"bus.png": (png.tobytes(), True), "notes.txt": (b"hello", False)})
+    deb = _deb(tmp_path, "descpp-test-bundle", {"street.png": _photo(1)}, files={"photos.rcc": bundle})
+    staging = tmp_path / "staging"
+    name, files = deb_files(deb, staging)
+    rel = [p.relative_to(staging).as_posix() for p in files]
+    assert name == "descpp-test-bundle"
+    assert rel == ["deb/descpp-test-bundle/usr/share/descpp-test-bundle/street.png",
+                   "deb-rcc/descpp-test-bundle/photos/res/bus.png"]
+    assert files[1].read_bytes() == png.tobytes()
+    # The bundle's images lie beside the unpacked tree, so a second listing does not find them twice.
+    assert deb_files(deb, staging) == (name, files)

@@ -1,8 +1,6 @@
 """Orbit warps, the one-change-at-a-time evaluation, weighted folders and the selection rule."""
 import json
 import math
-import struct
-import zlib
 
 import numpy as np
 import pytest
@@ -105,47 +103,6 @@ def test_weighted_folders(tmp_path, photo_dir):
     draws = [ds._draw_image(rng) for _ in range(2000)]
     share = np.mean([ds.paths[k].parent == other for k in draws])
     assert share == pytest.approx(0.75, abs=0.04)
-
-
-def _rcc(version: int, files: dict[str, tuple[bytes, bool]]) -> bytes:
-    """A Qt resource bundle as rcc writes it: root -> one directory 'res' -> the files."""
-    names, name_at = b"", {}
-    for n in ["res", *files]:
-        name_at[n] = len(names)
-        utf = n.encode("utf-16-be")
-        names += struct.pack(">HI", len(n), 0) + utf
-    data, data_at = b"", {}
-    for n, (payload, compress) in files.items():
-        blob = struct.pack(">I", len(payload)) + zlib.compress(payload) if compress else payload
-        data_at[n] = len(data)
-        data += struct.pack(">I", len(blob)) + blob
-    extra = b"" if version == 1 else b"\0" * 8
-    tree = struct.pack(">IHII", 0, 2, 1, 1) + extra                # root: 1 child at index 1
-    tree += struct.pack(">IHII", name_at["res"], 2, len(files), 2) + extra
-    for n, (_, compress) in files.items():
-        tree += struct.pack(">IHHHI", name_at[n], 1 if compress else 0, 0, 0, data_at[n]) + extra
-    head = 20 if version < 3 else 24
-    t, d = head, head + len(tree)
-    nm = d + len(data)
-    header = b"qres" + struct.pack(">IIII", version, t, d, nm) + (b"\0\0\0\0" if version >= 3 else b"")
-    return header + tree + data + names
-
-
-@pytest.mark.parametrize("version", [1, 2, 3])
-def test_qt_resource_bundles_are_read(tmp_path, version):
-    from descpp.data.gather import _unpack_rcc_images
-    from descpp.data.qt_resources import rcc_files
-
-    png = b"\x89PNG fake image bytes" * 10
-    path = tmp_path / "a.rcc"
-    path.write_bytes(_rcc(version, {"x.png": (png, True), "notes.txt": (b"hello", False)}))
-    assert rcc_files(path) == {"/res/x.png": png, "/res/notes.txt": b"hello"}
-    written = _unpack_rcc_images(path, tmp_path / "out")
-    assert [p.relative_to(tmp_path / "out").as_posix() for p in written] == ["res/x.png"]
-    assert written[0].read_bytes() == png
-    (tmp_path / "bad.rcc").write_bytes(b"nope" * 10)
-    with pytest.raises(ValueError, match="qres"):
-        rcc_files(tmp_path / "bad.rcc")
 
 
 def test_changes_parse_and_validate():

@@ -51,8 +51,7 @@ def package_files(package: str, staging: str | Path | None = None) -> list[Path]
     With ``staging``, the images inside the package's Qt resource bundles (``.rcc``) are written
     to ``staging/<package>/<bundle>/...`` and listed too (GCompris keeps its photographs there).
     """
-    if package in RESERVED_PACKAGES:
-        raise ValueError(f"{package} is reserved for independent evaluation and cannot be used for training")
+    _refuse_reserved(package)
     try:
         out = subprocess.run(["dpkg", "-L", package], capture_output=True, text=True, check=True).stdout
     except FileNotFoundError as e:
@@ -60,11 +59,7 @@ def package_files(package: str, staging: str | Path | None = None) -> list[Path]
     except subprocess.CalledProcessError as e:
         raise ValueError(f"Debian package {package} is not installed (apt-get install {package})") from e
     owned = [p for p in map(Path, out.split("\n")) if p.is_file()]
-    files = [p for p in owned if p.suffix.lower() in IMAGE_SUFFIXES]
-    if staging is not None:
-        for bundle in (p for p in owned if p.suffix == ".rcc"):
-            files += _unpack_rcc_images(bundle, Path(staging) / package / bundle.stem)
-    return sorted(files)
+    return _images_among(owned, None if staging is None else Path(staging) / package)
 
 
 def deb_files(deb: str | Path, staging: str | Path) -> tuple[str, list[Path]]:
@@ -84,8 +79,7 @@ def deb_files(deb: str | Path, staging: str | Path) -> tuple[str, list[Path]]:
         raise RuntimeError("dpkg-deb not found: reading .deb archives needs a Debian system") from e
     except subprocess.CalledProcessError as e:
         raise ValueError(f"{deb} is not a Debian archive: {e.stderr.strip()}") from e
-    if field in RESERVED_PACKAGES:
-        raise ValueError(f"{field} is reserved for independent evaluation and cannot be used for training")
+    _refuse_reserved(field)
     root = Path(staging) / "deb" / field
     marker = root / ".unpacked"
     if not marker.is_file():  # unpacked once; a marker, since an interrupted unpack leaves the folder
@@ -93,10 +87,23 @@ def deb_files(deb: str | Path, staging: str | Path) -> tuple[str, list[Path]]:
         subprocess.run(["dpkg-deb", "--extract", str(deb), str(root)], check=True)
         marker.write_text(deb.name)
     owned = [p for p in root.rglob("*") if p.is_file() and p != marker]
+    # the bundles' images go beside the unpacked tree, not inside it, or a second gather lists them twice
+    return field, _images_among(owned, Path(staging) / "deb-rcc" / field)
+
+
+def _refuse_reserved(package: str):
+    if package in RESERVED_PACKAGES:
+        raise ValueError(f"{package} is reserved for independent evaluation and cannot be used for training")
+
+
+def _images_among(owned: list[Path], rcc_root: Path | None) -> list[Path]:
+    """The image files among a package's files, sorted; with ``rcc_root``, also the images inside its
+    Qt resource bundles, written to ``rcc_root/<bundle>/...``."""
     files = [p for p in owned if p.suffix.lower() in IMAGE_SUFFIXES]
-    for bundle in (p for p in owned if p.suffix == ".rcc"):  # beside the unpacked tree, not inside it
-        files += _unpack_rcc_images(bundle, Path(staging) / "deb-rcc" / field / bundle.stem)
-    return field, sorted(files)
+    if rcc_root is not None:
+        for bundle in (p for p in owned if p.suffix == ".rcc"):
+            files += _unpack_rcc_images(bundle, rcc_root / bundle.stem)
+    return sorted(files)
 
 
 def _unpack_rcc_images(bundle: Path, folder: Path) -> list[Path]:
