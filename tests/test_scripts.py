@@ -65,11 +65,27 @@ def test_zoom_oracle_changes_nothing_for_the_identity_and_maps_the_frame_back(ph
     np.testing.assert_allclose(moved["keypoints"], [[100, 80], [200, 130]], atol=1e-4)
     np.testing.assert_allclose(moved["scales"], [1.0, 2.0])
     images = sorted(Path(photo_dir).iterdir())[:1]
-    res = oracle.evaluate(Enhancer(preset, weights=None, dtype="fp32"), images, n_features=300, preset=preset)
-    assert res["zooms"] == [1.4, 1.6, 2.0] and min(res["raw"]) > 0.05
-    # The untrained network ignores the geometry, so the three ways agree; for ORB it also gives the raw
-    # bits back (for SIFT it gives normalize(x - mean(x)), not the raw vectors).
-    for way in oracle.WAYS[2:]:
-        assert res[way] == pytest.approx(res["own"]), way
-    if preset == "orb":
-        assert res["own"] == pytest.approx(res["raw"])
+    identity = Enhancer(preset, weights=None, dtype="fp32")
+    for family, key, values in (("zoom", "zooms", [1.4, 1.6, 2.0]), ("rotation", "angles", [30, 60, 90, 180])):
+        res = oracle.evaluate(identity, images, n_features=300, preset=preset, family=family)
+        assert res[key] == values and min(res["raw"]) > 0.05
+        # The untrained network ignores the geometry and the order, so the ways agree; for ORB it also gives
+        # the raw bits back (for SIFT it gives normalize(x - mean(x)), not the raw vectors).
+        for way in oracle.WAYS[family][2:]:
+            assert res[way] == pytest.approx(res["own"]), (family, way)
+        if preset == "orb":
+            assert res["own"] == pytest.approx(res["raw"])
+
+
+def test_reference_order_returns_the_callers_rows(photo_dir):
+    """Rows enhanced in another order come back in the caller's order: an identity ORB network gives the
+    raw bits for every row whatever the order (a misplaced row would not match its own descriptor)."""
+    from descpp import Enhancer
+    from descpp.features import extract
+    from descpp.data.images import read_image
+
+    oracle = _load("zoom_oracle")
+    feats = extract(read_image(sorted(Path(photo_dir).iterdir())[0]), "orb", n_features=300)
+    turn = np.array([[0.0, -1.0, 400.0], [1.0, 0.0, 0.0], [0, 0, 1]])  # a 90 degree roll: another Z-order
+    out = oracle.in_reference_order(Enhancer("orb", weights=None, dtype="fp32"), feats, turn)
+    np.testing.assert_array_equal(out, feats["descriptors"])
