@@ -212,6 +212,10 @@ def test_eval_invariance_command(photo_dir, tmp_path):
                  "--change", "zoom:1.4", "--n-features", "300", "--json", str(out)]) == 0
     res = json.loads(out.read_text())
     assert [r["label"] for r in res["rows"]] == ["zoom 1.4x"] and "orb" in res["methods"]
+    assert main(["eval", "invariance", "--images", str(photo_dir), "--method", "orb+descpp", "--roll-ensemble", "4",
+                 "--change", "rotation:90", "--n-features", "300", "--dtype", "fp32", "--json", str(out)]) == 0
+    res = json.loads(out.read_text())
+    assert set(res["methods"]) == {"orb", "orb+descpp (roll x 4)"}
     assert main(["eval", "invariance", "--images", str(photo_dir), "--method", "orb", "--change", "zoom"]) == 2
 
 
@@ -287,3 +291,53 @@ def test_eval_distances_command(synth_hpatches, tmp_path):
         assert s["samples"] > 100 and 0 < s["true_median"] < s["false_median"]
     assert (tmp_path / "d.png").stat().st_size > 1000
     assert main(["eval", "distances", "--root", str(synth_hpatches), "--method", "sift"]) == 2
+
+
+@pytest.mark.parametrize("preset", ["orb", "sift"])
+def test_roll_ensemble_is_unchanged_by_rolls_of_its_step(preset):
+    """With roll_ensemble=K the output does not move when the keypoint frame rolls by 360/K degrees
+    (the K terms are permuted); a single network's does. K=1 is the plain network; float presets
+    stay unit vectors; a bad K or a local-frame network is refused."""
+    from descpp import Enhancer
+    from descpp.inputs import roll_geometry
+
+    from .conftest import random_features
+
+    plain = Enhancer(preset, device="cpu", dtype="fp32")
+    four = Enhancer(preset, device="cpu", dtype="fp32", roll_ensemble=4)
+    desc, geo, _ = four.prepare(random_features(150, preset))
+    turned = roll_geometry(geo, four.config, np.pi / 2)
+    np.testing.assert_allclose(four.run(desc, turned), four.run(desc, geo), atol=1e-5)
+    assert np.abs(plain.run(desc, turned) - plain.run(desc, geo)).max() > 0.05
+    third = roll_geometry(geo, four.config, np.pi / 3)  # off the ensemble's grid: not exact
+    assert np.abs(four.run(desc, third) - four.run(desc, geo)).max() > 1e-3
+    one = Enhancer(preset, device="cpu", dtype="fp32", roll_ensemble=1)
+    np.testing.assert_array_equal(one.run(desc, geo), plain.run(desc, geo))
+    if preset == "sift":
+        np.testing.assert_allclose(np.linalg.norm(four.run(desc, geo), axis=1), 1.0, rtol=1e-5)
+    for bad in (0, 2.5, True):
+        with pytest.raises(ValueError, match="roll_ensemble must be"):
+            Enhancer(preset, device="cpu", dtype="fp32", roll_ensemble=bad)
+    with pytest.raises(ValueError, match="image-frame"):
+        Enhancer("orb", weights=None, device="cpu", dtype="fp32", roll_ensemble=4, geometry_frame="local")
+    assert four.enhance({k: v[:0] if k != "image_size" else v
+                         for k, v in random_features(5, preset).items()})["descriptors"].shape[0] == 0
+
+
+def test_roll_geometry_turns_positions_and_orientations_together():
+    from descpp.config import get_config
+    from descpp.inputs import prepare_inputs, roll_geometry
+
+    from .conftest import random_features
+
+    cfg = get_config("orb")
+    _, geo, _ = prepare_inputs(cfg, random_features(100, "orb"))
+    back = roll_geometry(roll_geometry(geo, cfg, 1.0), cfg, -1.0)
+    np.testing.assert_allclose(back[:, :3], geo[:, :3], atol=1e-5)
+    turn = np.mod(back[:, 3] - geo[:, 3] + np.pi, 2 * np.pi) - np.pi
+    np.testing.assert_allclose(turn, 0, atol=1e-4)
+    half = roll_geometry(geo, cfg, np.pi)
+    np.testing.assert_allclose(half[:, :2], -geo[:, :2], atol=1e-6)
+    assert (half[:, 3] >= 0).all() and (half[:, 3] < 2 * np.pi + 1e-6).all()
+    with pytest.raises(ValueError, match="image-frame"):
+        roll_geometry(geo, get_config("orb").replace(geometry_frame="local"), 1.0)

@@ -324,7 +324,27 @@ def test_jittered_zorder_reorders_rows_and_the_labels_follow_them(photo_dir, tmp
     assert not torch.equal(moved[0][0], plain[0][0])  # the rows did move
 
 
-@pytest.mark.parametrize("jitter", ["geometry_jitter", "order_jitter"])
+def test_shared_roll_turns_both_views_alike_and_leaves_the_labels(photo_dir, tmp_path):
+    """``roll_rng`` rolls both views' geometry by one angle (each view's rows as before, labels the
+    same): the pair as a rolled camera sees it."""
+    from descpp.config import get_config
+    from descpp.inputs import roll_geometry
+    from descpp.train.objective import pair_inputs
+    from descpp.train.trainer import make_dataset
+
+    cfg = get_config("orb")
+    dataset, _ = make_dataset(_cfg(photo_dir, tmp_path), tmp_path / "cache")
+    pair = dataset.get(0)
+    plain = pair_inputs(pair, cfg)
+    rolled = pair_inputs(pair, cfg, roll_rng=np.random.default_rng(4))
+    theta = np.random.default_rng(4).uniform(-np.pi, np.pi)
+    for (d0, g0), (d1, g1) in ((plain[0], rolled[0]), (plain[1], rolled[1])):
+        assert torch.equal(d0, d1)
+        np.testing.assert_allclose(g1.numpy(), roll_geometry(g0.numpy(), cfg, theta), atol=1e-5)
+    assert torch.equal(plain[2].pos, rolled[2].pos) and torch.equal(plain[3].anchors, rolled[3].anchors)
+
+
+@pytest.mark.parametrize("jitter", ["geometry_jitter", "order_jitter", "shared_roll"])
 def test_training_with_jitter_resumes_bit_for_bit(photo_dir, tmp_path, jitter):
     straight = Trainer(_cfg(photo_dir, tmp_path / "a", max_steps=3, **{jitter: True}))
     straight.fit()

@@ -165,28 +165,41 @@ def as_numpy(x: Any, name: str) -> np.ndarray:
     return arr
 
 
+def roll_geometry(geo: np.ndarray, config, theta: float) -> np.ndarray:
+    """Image-frame geometry inputs (..., G) as a camera rolled by ``theta`` radians about the image
+    centre gives them: positions turned about the centre (the origin of normalised positions),
+    ``orientation`` columns plus theta, wrapped as the preset's extractor gives them (ORB
+    [0, 2 pi), SIFT [-pi, pi)); other columns as they are."""
+    if config.geometry_frame != "image":
+        raise ValueError(f"a roll of the keypoint frame is defined for image-frame inputs, not "
+                         f"{config.geometry_frame!r} ones (they do not move with a roll)")
+    c, s = np.cos(theta), np.sin(theta)
+    out = np.array(geo, np.float32, copy=True)
+    out[..., :2] = geo[..., :2] @ np.array([[c, s], [-s, c]], np.float32)
+    if "orientation" in config.geometry:
+        j, low = config.geometry.index("orientation"), orientation_low(config)
+        out[..., j] = np.mod(geo[..., j] + theta - low, 2 * np.pi) + low
+    return out
+
+
 def jitter_geometry(geo: np.ndarray, config, rng: np.random.Generator) -> np.ndarray:
     """The geometry inputs (N, G) of one view under a random similarity of the keypoint frame:
     positions rotated about the image centre by theta (uniform over the circle), scaled by s
     (log-uniform in [1/1.5, 1.5]) and shifted by up to 0.1; ``scale`` columns times s,
-    ``orientation`` columns plus theta (wrapped as the preset's extractor gives them: ORB [0, 2 pi),
-    SIFT [-pi, pi)). The image content stays as it is, so a network that reads absolute position,
-    orientation or scale sees the same keypoints under other coordinates: training on it teaches
-    that they carry no information (ORB and SIFT are invariant to them by construction). Inputs in
-    the ``local`` frame are unchanged by any such move, so they are returned as they are."""
+    ``orientation`` columns plus theta (:func:`roll_geometry`). The image content stays as it is,
+    so a network that reads absolute position, orientation or scale sees the same keypoints under
+    other coordinates: training on it teaches that they carry no information (ORB and SIFT are
+    invariant to them by construction). Inputs in the ``local`` frame are unchanged by any such
+    move, so they are returned as they are."""
     if config.geometry_frame == "local":
         return geo.copy()
     theta = rng.uniform(-np.pi, np.pi)
     s = float(np.exp(rng.uniform(-np.log(1.5), np.log(1.5))))
-    c, si = np.cos(theta), np.sin(theta)
-    out = geo.copy()
-    out[:, :2] = s * geo[:, :2] @ np.array([[c, si], [-si, c]], np.float32) + rng.uniform(-0.1, 0.1, 2)
+    out = roll_geometry(geo, config, theta)
+    out[:, :2] = s * out[:, :2] + rng.uniform(-0.1, 0.1, 2)
     for j, name in enumerate(config.geometry[2:], start=2):
         if name == "scale":
             out[:, j] = geo[:, j] * s
-        elif name == "orientation":
-            low = orientation_low(config)
-            out[:, j] = np.mod(geo[:, j] + theta - low, 2 * np.pi) + low
     return out.astype(np.float32)
 
 

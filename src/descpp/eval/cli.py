@@ -25,6 +25,9 @@ def register(sub):
                    help="precomputed SuperPoint/ALIKE features: hloc .h5 or a folder of .npz (see docs)")
     h.add_argument("--dtype", choices=("auto", "fp32", "bf16", "int8"), default="auto",
                    help="what the enhanced methods' networks run in (default: auto, as an Enhancer)")
+    h.add_argument("--roll-ensemble", type=int, default=1, metavar="K",
+                   help="enhanced methods average their network over K rolls of the keypoint frame "
+                        "(Enhancer(roll_ensemble=K); K times the cost)")
     h.set_defaults(func=run_hpatches)
 
     v = esub.add_parser("invariance", help="MMA under one change at a time: zoom, rotation, tilt, photometric")
@@ -42,6 +45,11 @@ def register(sub):
     v.add_argument("--json", default=None, help="write results JSON here ('-' for stdout)")
     v.add_argument("--plot", default=None, help="write one panel per family (PNG)")
     v.add_argument("--markdown", default=None, help="write the markdown table here")
+    v.add_argument("--dtype", choices=("auto", "fp32", "bf16", "int8"), default="auto",
+                   help="what the enhanced methods' networks run in (default: auto, as an Enhancer)")
+    v.add_argument("--roll-ensemble", type=int, default=1, metavar="K",
+                   help="enhanced methods average their network over K rolls of the keypoint frame "
+                        "(Enhancer(roll_ensemble=K); K times the cost)")
     v.set_defaults(func=run_invariance)
 
     t = esub.add_parser("distances", help="Hamming distances of true and false ORB matches vs ORB-SLAM2's thresholds")
@@ -57,10 +65,10 @@ def register(sub):
     t.set_defaults(func=run_distances)
 
 
-def _methods(specs, n_features, dtype: str = "auto"):
+def _methods(specs, n_features, dtype: str = "auto", roll_ensemble: int = 1):
     from ..methods import parse_method
 
-    return [parse_method(s, n_features, dtype) for s in specs]
+    return [parse_method(s, n_features, dtype, roll_ensemble) for s in specs]
 
 
 def run_hpatches(args) -> int:
@@ -68,7 +76,7 @@ def run_hpatches(args) -> int:
     from .report import markdown_table, plot_mma
 
     n = args.n_features if args.n_features is not None else None
-    methods = _methods(args.method, n, args.dtype)
+    methods = _methods(args.method, n, args.dtype, args.roll_ensemble)
     for m in methods:
         if m.n_features is None and m.preset == "orb":
             m.n_features = 3000
@@ -90,7 +98,7 @@ def run_invariance(args) -> int:
         parse_change, plot_invariance
 
     changes = tuple(parse_change(c) for c in args.change) if args.change else DEFAULT_CHANGES
-    methods = methods_from_specs(args.method, args.n_features)
+    methods = methods_from_specs(args.method, args.n_features, args.dtype, args.roll_ensemble)
     with tempfile.TemporaryDirectory() as tmp:
         images = args.images
         if images == "skimage":

@@ -244,9 +244,11 @@ def plot_invariance(results: dict, out: str | Path, t: int = 3):
     plt.close(fig)
 
 
-def methods_from_specs(specs, n_features: int | None = None) -> list[Method]:
-    """Parse ``--method`` values; ORB defaults to 3000 keypoints as in ``eval hpatches``."""
-    methods = [parse_method(s, n_features) for s in specs]
+def methods_from_specs(specs, n_features: int | None = None, dtype: str = "auto",
+                       roll_ensemble: int = 1) -> list[Method]:
+    """Parse ``--method`` values (:func:`~descpp.methods.parse_method`); ORB defaults to 3000
+    keypoints as in ``eval hpatches``."""
+    methods = [parse_method(s, n_features, dtype, roll_ensemble) for s in specs]
     for m in methods:
         if m.n_features is None and m.preset == "orb":
             m.n_features = 3000

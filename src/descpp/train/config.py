@@ -53,6 +53,8 @@ class TrainConfig:
     clean_reference: bool = False   # homography data: photometric change on view B only
     geometry_jitter: bool = False   # each view's geometry inputs under a random similarity (rotation,
                                     # scale, shift) of the keypoint frame: inputs.jitter_geometry
+    shared_roll: bool = False       # both views' geometry inputs under one random roll of the keypoint
+                                    # frame (the pair as a rolled camera sees it): train/objective.pair_inputs
     blind_geometry: str | None = None  # comma-separated geometry columns the network is fed as zeros
                                     # (ModelConfig.blind_geometry), e.g. "x,y,orientation"
     geometry_frame: str | None = None  # "image" or "local" (ModelConfig.geometry_frame; None: the init's)

@@ -5,9 +5,10 @@ from __future__ import annotations
 import time
 from contextlib import nullcontext
 
+import numpy as np
 import torch
 
-from ..inputs import jitter_geometry, jittered_zorder, prepare_inputs, reorder_rows
+from ..inputs import jitter_geometry, jittered_zorder, prepare_inputs, reorder_rows, roll_geometry
 from ..model.descpp import straight_through_sign
 from .loss import booster_terms, make_labels, pair_ap, pair_nce, unmatched_nce
 
@@ -16,7 +17,7 @@ from .loss import booster_terms, make_labels, pair_ap, pair_nce, unmatched_nce
 STAT_KEYS = ("ap", "ap_orig", "boost", "nce", "ap_sign", "unmatched")
 
 
-def pair_inputs(pair, config, rng=None, order_rng=None):
+def pair_inputs(pair, config, rng=None, order_rng=None, roll_rng=None):
     """Network inputs of both views in Z-order and the labels of both directions.
 
     Returns ``((desc_a, geo_a), (desc_b, geo_b), labels_ab, labels_ba)``: (N, D) / (N, G) float
@@ -24,8 +25,12 @@ def pair_inputs(pair, config, rng=None, order_rng=None):
     (a numpy Generator) each view's geometry inputs are jittered independently
     (:func:`descpp.inputs.jitter_geometry`); with ``order_rng`` each view's rows are in the
     Z-order of an independently moved pixel frame (:func:`descpp.inputs.jittered_zorder`), as
-    two views of a scene order their keypoints differently. The labels, which come from the
-    keypoints themselves, follow the rows.
+    two views of a scene order their keypoints differently. With ``roll_rng`` both views' geometry
+    inputs are under one roll of the keypoint frame, uniform over the circle
+    (:func:`descpp.inputs.roll_geometry`): the pair as a rolled camera would see it, so the network
+    learns to work in every rolled frame (what :class:`descpp.Enhancer`'s ``roll_ensemble`` needs),
+    without learning, as with ``rng``, that positions carry nothing. The labels, which come from
+    the keypoints themselves, follow the rows.
     """
     da, ga, pa = prepare_inputs(config, pair.feats_a)
     db, gb, pb = prepare_inputs(config, pair.feats_b)
@@ -35,6 +40,9 @@ def pair_inputs(pair, config, rng=None, order_rng=None):
         pa, pb = oa, ob
     if rng is not None:
         ga, gb = jitter_geometry(ga, config, rng), jitter_geometry(gb, config, rng)
+    if roll_rng is not None:
+        theta = roll_rng.uniform(-np.pi, np.pi)
+        ga, gb = roll_geometry(ga, config, theta), roll_geometry(gb, config, theta)
     wab, vab = pair.warp_ab()
     wba, vba = pair.warp_ba()
     t = torch.from_numpy
