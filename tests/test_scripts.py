@@ -89,3 +89,22 @@ def test_reference_order_returns_the_callers_rows(photo_dir):
     turn = np.array([[0.0, -1.0, 400.0], [1.0, 0.0, 0.0], [0, 0, 1]])  # a 90 degree roll: another Z-order
     out = oracle.in_reference_order(Enhancer("orb", weights=None, dtype="fp32"), feats, turn)
     np.testing.assert_array_equal(out, feats["descriptors"])
+
+
+def test_dominant_orientation_turns_with_the_keypoints_and_the_roll_is_read_off_the_homography():
+    from descpp.data.augment import orbit_homography
+
+    probe = _load("dominant_orientation")
+    rng = np.random.default_rng(0)
+    oris = rng.vonmises(0.7, 2.0, 500)
+    xy = rng.uniform(0, 400, (500, 2))
+    for way in probe.WAYS:
+        a = probe.dominant_orientation(oris, xy, (400, 400), way)
+        b = probe.dominant_orientation(oris + 0.5, xy, (400, 400), way)
+        assert probe.wrapped_error(b, a, 0.5, way) == pytest.approx(0.0, abs=1e-9), way
+    assert probe.dominant_orientation(oris, xy, (400, 400), "mean") == pytest.approx(0.7, abs=0.15)
+    H = orbit_homography(640, 480, rotation_deg=30.0, zoom=1.0, tilt_deg=0.0, tilt_axis_deg=0.0)
+    assert abs(np.degrees(probe.centre_roll(H, (640, 480)))) == pytest.approx(30.0, abs=1e-6)
+    assert probe.wrapped_error(np.pi - 0.1, -np.pi + 0.1, 0.0, "mean") == pytest.approx(-0.2)
+    with pytest.raises(ValueError, match="unknown way"):
+        probe.dominant_orientation(oris, xy, (400, 400), "median")
