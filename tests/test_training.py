@@ -399,3 +399,33 @@ def test_a_run_in_the_local_frame_saves_it_and_its_file_refuses_export(photo_dir
     assert saved.config.geometry_frame == "local"
     with pytest.raises(ValueError, match="local-frame"):
         export_torchscript(saved, tmp_path / "m.pt")
+
+
+def test_a_roll_ensemble_run_trains_the_mean_and_its_file_runs_as_one(photo_dir, tmp_path):
+    """--roll-ensemble K trains the mean over K rolls (the loss sees RollEnsemble's output), stores K
+    with the weights so an Enhancer of the file runs the ensemble unasked (and can be told
+    otherwise), and the C++ export refuses it."""
+    from descpp import Enhancer, load_model
+    from descpp.export import export_torchscript
+    from descpp.inputs import roll_geometry
+    from descpp.train.objective import pair_inputs, pair_objective
+
+    tr = Trainer(_cfg(photo_dir, tmp_path / "run", roll_ensemble=4, max_steps=1, dropout=0.0))
+    assert tr.model.config.roll_ensemble == 4
+    views = pair_inputs(tr.dataset.get(0), tr.model.config)
+    (da, ga), (db, gb), lab_ab, lab_ba = views
+    quarter = ((da, torch.from_numpy(roll_geometry(ga.numpy(), tr.model.config, np.pi / 2))),
+               (db, torch.from_numpy(roll_geometry(gb.numpy(), tr.model.config, np.pi / 2))), lab_ab, lab_ba)
+    tr.model.eval()
+    with torch.no_grad():
+        loss, _ = pair_objective(tr.model, views, tr.cfg, tr.device)
+        turned, _ = pair_objective(tr.model, quarter, tr.cfg, tr.device)
+    assert float(loss) == pytest.approx(float(turned), rel=1e-4)  # the ensemble's loss ignores a quarter roll
+    tr.model.train()
+    tr.fit()
+    path = tmp_path / "run" / "model.safetensors"
+    assert load_model("orb", path).config.roll_ensemble == 4
+    assert Enhancer("orb", weights=path, device="cpu", dtype="fp32").config.roll_ensemble == 4
+    assert Enhancer("orb", weights=path, device="cpu", dtype="fp32", roll_ensemble=1).config.roll_ensemble == 1
+    with pytest.raises(ValueError, match="rolls of the keypoint"):
+        export_torchscript(load_model("orb", path), tmp_path / "m.pt")

@@ -13,14 +13,14 @@ from .autotune import choose_dtype
 from .binary import pack_bits
 from .config import ModelConfig
 from .heap import retain_freed_memory
-from .inputs import as_numpy, prepare_inputs, roll_geometry
-from .model import DescPP
+from .inputs import as_numpy, prepare_inputs
+from .model import DescPP, with_roll_ensemble
 from .model.compiled import compile_model
 from .model.quantized import quantize_int8
 from .weights import CheckpointError, default_weights_path, load_state, read_weights, resolve_config
 from .zorder import inverse_permutation
 
-_RUNTIME_OPTIONS = {"scan_backend", "dropout"}
+_RUNTIME_OPTIONS = {"scan_backend", "dropout", "roll_ensemble"}
 
 
 def load_model(preset: str, weights: str | Path | None = None, **overrides) -> DescPP:
@@ -86,16 +86,16 @@ class Enhancer:
         retain_memory: on CPU, keep freed memory in the process heap (glibc's mmap and trim
             thresholds raised, process-wide: :mod:`descpp.heap`), so large keypoint counts do not
             fault in fresh pages every call; the process then keeps its peak heap.
-        roll_ensemble: K >= 1. With K > 1 the output is the mean of the network's outputs over K
-            rolls of the keypoint frame (0, 360/K, ... degrees about the image centre,
-            :func:`~descpp.inputs.roll_geometry`; ORB then binarised by sign, float presets
-            renormalised): a camera roll by a multiple of 360/K degrees permutes the K terms, so
-            the result does not depend on it; K times the network's cost. Image-frame presets only.
+        roll_ensemble: K >= 1, or None for what the weights were trained with (1 for all but
+            weights trained with ``--roll-ensemble``). With K > 1 the output is the mean of the
+            network over K rolls of the keypoint frame (:class:`~descpp.model.RollEnsemble`): a
+            camera roll by a multiple of 360/K degrees permutes the K terms, so the result does not
+            depend on it; K times the network's cost. Image-frame weights only.
     """
 
     def __init__(self, preset: str = "orb", weights: str | Path | None = "default",
                  device: str | torch.device | None = None, dtype: str = "auto", compile: bool = False,
-                 retain_memory: bool = True, roll_ensemble: int = 1, **overrides):
+                 retain_memory: bool = True, roll_ensemble: int | None = None, **overrides):
         if str(weights) == "default" and default_weights_path(preset) is None:
             warnings.warn(f"no shipped weights for {preset!r}: the Enhancer is untrained and returns the raw descriptors", stacklevel=2)
             weights = None
@@ -109,9 +109,10 @@ class Enhancer:
                              f"got device {self.device.type}, compile={compile}")
         if retain_memory and self.device.type == "cpu":
             retain_freed_memory()  # before choose_dtype times the candidates
+        if roll_ensemble is not None:
+            overrides["roll_ensemble"] = roll_ensemble
         self.model = load_model(preset, weights, **overrides).to(self.device)
         self.config = self.model.config
-        self.roll_ensemble = _check_roll_ensemble(roll_ensemble, self.config)
         self._select_network(dtype, compile)
 
     def _select_network(self, dtype: str, compile: bool = False):
@@ -122,15 +123,16 @@ class Enhancer:
         elif dtype == "int8":
             quantized = quantize_int8(self.model)
         self.dtype = dtype
-        self.eager = quantized if quantized is not None else self.model
-        self.forward = compile_model(self.model, self.device) if compile else self.eager
+        self.eager = with_roll_ensemble(quantized if quantized is not None else self.model, self.config)
+        self.forward = with_roll_ensemble(compile_model(self.model, self.device), self.config) if compile \
+            else self.eager
 
     @classmethod
-    def from_model(cls, model: DescPP, device=None, dtype: str = "fp32", roll_ensemble: int = 1) -> "Enhancer":
-        """Wrap an existing network (e.g. the one being trained) without loading weights."""
+    def from_model(cls, model: DescPP, device=None, dtype: str = "fp32") -> "Enhancer":
+        """Wrap an existing network (e.g. the one being trained) without loading weights; it runs
+        with its config's ``roll_ensemble``."""
         self = cls.__new__(cls)
         self.model, self.config, self.trained = model, model.config, True
-        self.roll_ensemble = _check_roll_ensemble(roll_ensemble, self.config)
         self.device = torch.device(device) if device is not None else next(model.parameters()).device
         self._select_network(dtype)  # int8: a quantised copy of the weights as they are now
         return self
@@ -146,16 +148,6 @@ class Enhancer:
         padded batches (B, N, D), (B, N, G) with a (B, N) ``mask`` of real rows."""
         if desc.shape[-2] == 0:
             return np.zeros((*desc.shape[:-1], self.config.descriptor_dim), np.float32)
-        if self.roll_ensemble == 1:
-            return self._run_once(desc, geo, mask)
-        k = self.roll_ensemble
-        out = sum(self._run_once(desc, roll_geometry(geo, self.config, 2 * np.pi * i / k), mask)
-                  for i in range(k)) / k
-        if not self.config.binary:  # the mean of unit vectors, back on the sphere
-            out /= np.maximum(np.linalg.norm(out, axis=-1, keepdims=True), 1e-12)
-        return out.astype(np.float32)
-
-    def _run_once(self, desc: np.ndarray, geo: np.ndarray, mask: np.ndarray | None) -> np.ndarray:
         d = torch.from_numpy(np.ascontiguousarray(desc)).to(self.device)
         k = torch.from_numpy(np.ascontiguousarray(geo)).to(self.device)
         m = None if mask is None else torch.from_numpy(mask).to(self.device)
@@ -210,11 +202,3 @@ class Enhancer:
 
     __call__ = enhance
 
-
-def _check_roll_ensemble(k, config) -> int:
-    if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1:
-        raise ValueError(f"roll_ensemble must be an integer >= 1, got {k!r}")
-    if k > 1 and config.geometry_frame != "image":
-        raise ValueError(f"roll_ensemble needs image-frame inputs; these weights read the "
-                         f"{config.geometry_frame!r} frame, which a roll does not move")
-    return int(k)

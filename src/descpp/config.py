@@ -23,7 +23,9 @@ class ModelConfig:
     says in which frame the geometry columns are given: ``"image"`` (the paper's: positions in the
     image, the extractor's scale and orientation) or ``"local"`` (each keypoint's neighbourhood in
     its own frame, :func:`descpp.inputs.local_frame_geometry`: unchanged by a roll, zoom or shift
-    of the image); the checkpoint keys are the same for both.
+    of the image); the checkpoint keys are the same for both. ``roll_ensemble`` K > 1 says the
+    weights are run as the mean of the network over K rolls of the keypoint frame
+    (:class:`descpp.model.RollEnsemble`), as they were trained; image-frame only.
     """
 
     preset: str
@@ -46,6 +48,7 @@ class ModelConfig:
     scan_backend: str = "auto"
     blind_geometry: tuple[str, ...] = ()
     geometry_frame: str = "image"
+    roll_ensemble: int = 1
 
     def __post_init__(self):
         if self.block not in BLOCKS:
@@ -61,6 +64,11 @@ class ModelConfig:
         if self.geometry_frame == "local" and tuple(self.geometry) != ("x", "y", "scale", "orientation"):
             raise ValueError(f"geometry_frame 'local' needs the columns x, y, scale, orientation; preset "
                              f"{self.preset!r} has {', '.join(self.geometry)}")
+        if isinstance(self.roll_ensemble, bool) or not isinstance(self.roll_ensemble, int) or self.roll_ensemble < 1:
+            raise ValueError(f"roll_ensemble must be an integer >= 1, got {self.roll_ensemble!r}")
+        if self.roll_ensemble > 1 and self.geometry_frame != "image":
+            raise ValueError(f"roll_ensemble needs image-frame inputs; geometry_frame {self.geometry_frame!r} "
+                             "does not move with a roll")
         if not (len(self.lff_groups) == len(self.lff_dims) == len(self.lff_gammas)):
             raise ValueError("lff_groups, lff_dims and lff_gammas must have one entry per group")
         if any(d % 2 for d in self.lff_dims):

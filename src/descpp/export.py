@@ -30,6 +30,9 @@ def _check_image_frame(model: DescPP) -> None:
     if model.config.geometry_frame != "image":
         raise ValueError(f"these weights read {model.config.geometry_frame}-frame geometry, which the C++ kit "
                          "does not compute: only image-frame networks can be exported")
+    if model.config.roll_ensemble > 1:
+        raise ValueError(f"these weights run as a mean over {model.config.roll_ensemble} rolls of the keypoint "
+                         "frame, which the C++ kit does not compute: only single networks can be exported")
 
 
 def export_onnx(model: DescPP, out: str | Path, opset: int = 18) -> Path:

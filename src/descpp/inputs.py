@@ -165,20 +165,23 @@ def as_numpy(x: Any, name: str) -> np.ndarray:
     return arr
 
 
-def roll_geometry(geo: np.ndarray, config, theta: float) -> np.ndarray:
-    """Image-frame geometry inputs (..., G) as a camera rolled by ``theta`` radians about the image
-    centre gives them: positions turned about the centre (the origin of normalised positions),
-    ``orientation`` columns plus theta, wrapped as the preset's extractor gives them (ORB
-    [0, 2 pi), SIFT [-pi, pi)); other columns as they are."""
+def roll_geometry(geo, config, theta: float):
+    """Image-frame geometry inputs (..., G), numpy or torch, as a camera rolled by ``theta`` radians
+    about the image centre gives them: positions turned about the centre (the origin of normalised
+    positions), ``orientation`` columns plus theta, wrapped as the preset's extractor gives them
+    (ORB [0, 2 pi), SIFT [-pi, pi)); other columns as they are. Same kind out as in."""
     if config.geometry_frame != "image":
         raise ValueError(f"a roll of the keypoint frame is defined for image-frame inputs, not "
                          f"{config.geometry_frame!r} ones (they do not move with a roll)")
-    c, s = np.cos(theta), np.sin(theta)
-    out = np.array(geo, np.float32, copy=True)
-    out[..., :2] = geo[..., :2] @ np.array([[c, s], [-s, c]], np.float32)
+    c, s = float(np.cos(theta)), float(np.sin(theta))
+    if isinstance(geo, torch.Tensor):
+        out, rot = geo.clone(), geo.new_tensor([[c, s], [-s, c]])
+    else:
+        out, rot = np.array(geo, np.float32, copy=True), np.array([[c, s], [-s, c]], np.float32)
+    out[..., :2] = geo[..., :2] @ rot
     if "orientation" in config.geometry:
         j, low = config.geometry.index("orientation"), orientation_low(config)
-        out[..., j] = np.mod(geo[..., j] + theta - low, 2 * np.pi) + low
+        out[..., j] = (geo[..., j] + (theta - low)) % (2 * np.pi) + low
     return out
 
 

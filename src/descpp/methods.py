@@ -20,7 +20,7 @@ class Method:
     n_features: int | None = None
     options: dict = field(default_factory=dict)  # extra extractor options (precomputed features)
     dtype: str = "auto"             # the Enhancer's dtype (fp32, bf16, int8, auto)
-    roll_ensemble: int = 1          # the Enhancer's roll_ensemble (K rolls of the keypoint frame averaged)
+    roll_ensemble: int | None = None  # the Enhancer's roll_ensemble (None: the weights' own)
 
     @property
     def enhanced(self) -> bool:
@@ -50,7 +50,7 @@ class Method:
             path = cached_path(get_entry(name))
         digest = hashlib.sha1(Path(path).read_bytes()).hexdigest()[:12]
         return (f"{key}+descpp-{digest}" + ("" if self.dtype == "auto" else f"-{self.dtype}")
-                + ("" if self.roll_ensemble == 1 else f"-roll{self.roll_ensemble}"))
+                + ("" if self.roll_ensemble is None else f"-roll{self.roll_ensemble}"))
 
     def raw_cache_key(self) -> str | None:
         """Folder name for the extractor's own (not enhanced) features; None for precomputed ones."""
@@ -80,10 +80,11 @@ def _registry_name(weights: str, preset: str) -> str | None:
     return name if name in REGISTRY else None
 
 
-def parse_method(spec: str, n_features: int | None = None, dtype: str = "auto", roll_ensemble: int = 1) -> Method:
+def parse_method(spec: str, n_features: int | None = None, dtype: str = "auto",
+                 roll_ensemble: int | None = None) -> Method:
     """Parse ``<extractor>[+descpp[:<weights>]]``; weights: a file, ``authors`` or a registry name;
     ``dtype`` and ``roll_ensemble``: what an enhanced method's Enhancer runs with (with K > 1 the
-    method's name gains `` (roll x K)``, so the tables say it)."""
+    method's name gains `` (roll x K)``, so the tables say it; None: the weights' own)."""
     base, plus, rest = spec.partition("+")
     if base not in EXTRACTOR_PRESET:
         raise ValueError(f"unknown extractor {base!r} in method {spec!r}; "
@@ -97,6 +98,6 @@ def parse_method(spec: str, n_features: int | None = None, dtype: str = "auto", 
         raise ValueError(f"method {spec!r}: empty weights path after ':'")
     if colon and not Path(weights).is_file() and not _registry_name(weights, EXTRACTOR_PRESET[base]):
         raise FileNotFoundError(f"method {spec!r}: weights file not found: {weights}")
-    name = spec if roll_ensemble == 1 else f"{spec} (roll x {roll_ensemble})"
+    name = spec if roll_ensemble is None else f"{spec} (roll x {roll_ensemble})"
     return Method(name, base, weights if colon else "default", n_features=n_features, dtype=dtype,
                   roll_ensemble=roll_ensemble)

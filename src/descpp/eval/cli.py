@@ -25,9 +25,9 @@ def register(sub):
                    help="precomputed SuperPoint/ALIKE features: hloc .h5 or a folder of .npz (see docs)")
     h.add_argument("--dtype", choices=("auto", "fp32", "bf16", "int8"), default="auto",
                    help="what the enhanced methods' networks run in (default: auto, as an Enhancer)")
-    h.add_argument("--roll-ensemble", type=int, default=1, metavar="K",
+    h.add_argument("--roll-ensemble", type=int, default=None, metavar="K",
                    help="enhanced methods average their network over K rolls of the keypoint frame "
-                        "(Enhancer(roll_ensemble=K); K times the cost)")
+                        "(Enhancer(roll_ensemble=K); K times the cost; default: as the weights were trained)")
     h.set_defaults(func=run_hpatches)
 
     v = esub.add_parser("invariance", help="MMA under one change at a time: zoom, rotation, tilt, photometric")
@@ -47,9 +47,9 @@ def register(sub):
     v.add_argument("--markdown", default=None, help="write the markdown table here")
     v.add_argument("--dtype", choices=("auto", "fp32", "bf16", "int8"), default="auto",
                    help="what the enhanced methods' networks run in (default: auto, as an Enhancer)")
-    v.add_argument("--roll-ensemble", type=int, default=1, metavar="K",
+    v.add_argument("--roll-ensemble", type=int, default=None, metavar="K",
                    help="enhanced methods average their network over K rolls of the keypoint frame "
-                        "(Enhancer(roll_ensemble=K); K times the cost)")
+                        "(Enhancer(roll_ensemble=K); K times the cost; default: as the weights were trained)")
     v.set_defaults(func=run_invariance)
 
     t = esub.add_parser("distances", help="Hamming distances of true and false ORB matches vs ORB-SLAM2's thresholds")
@@ -65,7 +65,7 @@ def register(sub):
     t.set_defaults(func=run_distances)
 
 
-def _methods(specs, n_features, dtype: str = "auto", roll_ensemble: int = 1):
+def _methods(specs, n_features, dtype: str = "auto", roll_ensemble: int | None = None):
     from ..methods import parse_method
 
     return [parse_method(s, n_features, dtype, roll_ensemble) for s in specs]

@@ -245,7 +245,7 @@ def plot_invariance(results: dict, out: str | Path, t: int = 3):
 
 
 def methods_from_specs(specs, n_features: int | None = None, dtype: str = "auto",
-                       roll_ensemble: int = 1) -> list[Method]:
+                       roll_ensemble: int | None = None) -> list[Method]:
     """Parse ``--method`` values (:func:`~descpp.methods.parse_method`); ORB defaults to 3000
     keypoints as in ``eval hpatches``."""
     methods = [parse_method(s, n_features, dtype, roll_ensemble) for s in specs]

@@ -9,6 +9,7 @@ import numpy as np
 import torch
 
 from ..inputs import jitter_geometry, jittered_zorder, prepare_inputs, reorder_rows, roll_geometry
+from ..model import with_roll_ensemble
 from ..model.descpp import straight_through_sign
 from .loss import booster_terms, make_labels, pair_ap, pair_nce, unmatched_nce
 
@@ -65,7 +66,8 @@ def pair_objective(model, views, cfg, device, timings: dict | None = None) -> tu
     binary = model.config.binary
     ctx = torch.autocast(device.type, dtype=torch.bfloat16) if cfg.autocast_bf16(device) else nullcontext()
     with ctx:
-        ea, eb = model(da, ga).float(), model(db, gb).float()
+        net = with_roll_ensemble(model, model.config)
+        ea, eb = net(da, ga).float(), net(db, gb).float()
     if binary and cfg.binary_loss == "ste":
         ea, eb = straight_through_sign(ea), straight_through_sign(eb)
     t1 = time.perf_counter()

@@ -86,6 +86,8 @@ class Trainer:
             inputs["blind_geometry"] = tuple(c.strip() for c in cfg.blind_geometry.split(",") if c.strip())
         if cfg.geometry_frame is not None:
             inputs["geometry_frame"] = cfg.geometry_frame
+        if cfg.roll_ensemble is not None:
+            inputs["roll_ensemble"] = cfg.roll_ensemble
         if inputs:
             state = self.model.state_dict()
             self.model = DescPP(self.model.config.replace(**inputs))
