@@ -17,7 +17,7 @@ LAYERS = [
      "descpp.hub", "descpp.output", "descpp.render", "descpp.matching", "descpp.heap"},
     {"descpp.ops"},
     {"descpp.model"},
-    {"descpp.weights", "descpp.autotune", "descpp.inputs"},
+    {"descpp.weights", "descpp.autotune", "descpp.inputs", "descpp.roll_ensemble"},
     {"descpp.api", "descpp.export"},
     {"descpp"},
     {"descpp.features"},

@@ -14,9 +14,10 @@ from .binary import pack_bits
 from .config import ModelConfig
 from .heap import retain_freed_memory
 from .inputs import as_numpy, prepare_inputs
-from .model import DescPP, with_roll_ensemble
+from .model import DescPP
 from .model.compiled import compile_model
 from .model.quantized import quantize_int8
+from .roll_ensemble import with_roll_ensemble
 from .weights import CheckpointError, default_weights_path, load_state, read_weights, resolve_config
 from .zorder import inverse_permutation
 
@@ -88,7 +89,7 @@ class Enhancer:
             fault in fresh pages every call; the process then keeps its peak heap.
         roll_ensemble: K >= 1, or None for what the weights were trained with (1 for all but
             weights trained with ``--roll-ensemble``). With K > 1 the output is the mean of the
-            network over K rolls of the keypoint frame (:class:`~descpp.model.RollEnsemble`): a
+            network over K rolls of the keypoint frame (:class:`~descpp.roll_ensemble.RollEnsemble`): a
             camera roll by a multiple of 360/K degrees permutes the K terms, so the result does not
             depend on it; K times the network's cost. Image-frame weights only.
     """

@@ -25,7 +25,7 @@ class ModelConfig:
     its own frame, :func:`descpp.inputs.local_frame_geometry`: unchanged by a roll, zoom or shift
     of the image); the checkpoint keys are the same for both. ``roll_ensemble`` K > 1 says the
     weights are run as the mean of the network over K rolls of the keypoint frame
-    (:class:`descpp.model.RollEnsemble`), as they were trained; image-frame only.
+    (:class:`descpp.roll_ensemble.RollEnsemble`), as they were trained; image-frame only.
     """
 
     preset: str

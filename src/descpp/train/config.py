@@ -56,7 +56,7 @@ class TrainConfig:
     shared_roll: bool = False       # both views' geometry inputs under one random roll of the keypoint
                                     # frame (the pair as a rolled camera sees it): train/objective.pair_inputs
     roll_ensemble: int | None = None  # train (and validate) the mean of the network over K rolls of the
-                                    # keypoint frame (model.RollEnsemble; stored with the weights); None: the init's
+                                    # keypoint frame (roll_ensemble.RollEnsemble; stored with the weights); None: the init's
     blind_geometry: str | None = None  # comma-separated geometry columns the network is fed as zeros
                                     # (ModelConfig.blind_geometry), e.g. "x,y,orientation"
     geometry_frame: str | None = None  # "image" or "local" (ModelConfig.geometry_frame; None: the init's)

@@ -9,8 +9,8 @@ import numpy as np
 import torch
 
 from ..inputs import jitter_geometry, jittered_zorder, prepare_inputs, reorder_rows, roll_geometry
-from ..model import with_roll_ensemble
 from ..model.descpp import straight_through_sign
+from ..roll_ensemble import with_roll_ensemble
 from .loss import booster_terms, make_labels, pair_ap, pair_nce, unmatched_nce
 
 # Per-anchor sums a pair reports (divide by the anchor count for means): AP of the enhanced

@@ -6,8 +6,8 @@ import math
 import torch.nn.functional as F
 from torch import nn
 
-from ..config import ModelConfig
-from ..inputs import roll_geometry
+from .config import ModelConfig
+from .inputs import roll_geometry
 
 
 class RollEnsemble(nn.Module):
