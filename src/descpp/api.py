@@ -202,4 +202,3 @@ class Enhancer:
         return result
 
     __call__ = enhance
-

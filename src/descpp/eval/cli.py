@@ -23,11 +23,7 @@ def register(sub):
     h.add_argument("--max-sequences", type=int, default=None)
     h.add_argument("--features", default=None,
                    help="precomputed SuperPoint/ALIKE features: hloc .h5 or a folder of .npz (see docs)")
-    h.add_argument("--dtype", choices=("auto", "fp32", "bf16", "int8"), default="auto",
-                   help="what the enhanced methods' networks run in (default: auto, as an Enhancer)")
-    h.add_argument("--roll-ensemble", type=int, default=None, metavar="K",
-                   help="enhanced methods average their network over K rolls of the keypoint frame "
-                        "(Enhancer(roll_ensemble=K); K times the cost; default: as the weights were trained)")
+    _network_options(h)
     h.set_defaults(func=run_hpatches)
 
     v = esub.add_parser("invariance", help="MMA under one change at a time: zoom, rotation, tilt, photometric")
@@ -45,11 +41,7 @@ def register(sub):
     v.add_argument("--json", default=None, help="write results JSON here ('-' for stdout)")
     v.add_argument("--plot", default=None, help="write one panel per family (PNG)")
     v.add_argument("--markdown", default=None, help="write the markdown table here")
-    v.add_argument("--dtype", choices=("auto", "fp32", "bf16", "int8"), default="auto",
-                   help="what the enhanced methods' networks run in (default: auto, as an Enhancer)")
-    v.add_argument("--roll-ensemble", type=int, default=None, metavar="K",
-                   help="enhanced methods average their network over K rolls of the keypoint frame "
-                        "(Enhancer(roll_ensemble=K); K times the cost; default: as the weights were trained)")
+    _network_options(v)
     v.set_defaults(func=run_invariance)
 
     t = esub.add_parser("distances", help="Hamming distances of true and false ORB matches vs ORB-SLAM2's thresholds")
@@ -63,6 +55,15 @@ def register(sub):
     t.add_argument("--plot", default=None, help="histograms (PNG)")
     t.add_argument("--markdown", default=None)
     t.set_defaults(func=run_distances)
+
+
+def _network_options(p):
+    """How the enhanced methods' networks run: ``--dtype`` and ``--roll-ensemble``."""
+    p.add_argument("--dtype", choices=("auto", "fp32", "bf16", "int8"), default="auto",
+                   help="what the enhanced methods' networks run in (default: auto, as an Enhancer)")
+    p.add_argument("--roll-ensemble", type=int, default=None, metavar="K",
+                   help="enhanced methods average their network over K rolls of the keypoint frame "
+                        "(Enhancer(roll_ensemble=K); K times the cost; default: as the weights were trained)")
 
 
 def _methods(specs, n_features, dtype: str = "auto", roll_ensemble: int | None = None):

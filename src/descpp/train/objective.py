@@ -29,8 +29,8 @@ def pair_inputs(pair, config, rng=None, order_rng=None, roll_rng=None):
     two views of a scene order their keypoints differently. With ``roll_rng`` both views' geometry
     inputs are under one roll of the keypoint frame, uniform over the circle
     (:func:`descpp.inputs.roll_geometry`): the pair as a rolled camera would see it, so the network
-    learns to work in every rolled frame (what :class:`descpp.Enhancer`'s ``roll_ensemble`` needs),
-    without learning, as with ``rng``, that positions carry nothing. The labels, which come from
+    learns to work in every rolled frame without learning, as with ``rng``, that positions carry
+    nothing (the model card's segment 8: it does not make a roll ensemble keep the gain). The labels, which come from
     the keypoints themselves, follow the rows.
     """
     da, ga, pa = prepare_inputs(config, pair.feats_a)
