@@ -85,6 +85,32 @@ def test_orbit_fraction_mixes_the_two_warps(photo_dir):
         PairOptions(orbit_fraction=1.5)
 
 
+def test_zoom_fraction_draws_strong_zooms_both_ways(photo_dir):
+    from descpp.data.homography_pairs import HomographyPairs, PairOptions
+
+    def zooms(**kw):
+        ds = HomographyPairs(photo_dir, PairOptions(crop=160, max_keypoints=64, **kw))
+        out = []
+        for i in range(24):
+            H = ds.get(i).H
+            if not np.allclose(H, np.eye(3)):
+                d = warp_points(H, [[79.5, 79.5], [80.5, 79.5], [79.5, 80.5]])  # local scale at the centre
+                out.append(np.sqrt(abs(np.linalg.det(np.stack([d[1] - d[0], d[2] - d[0]])))))
+        return np.array(out)
+
+    z = zooms(zoom_fraction=1.0)
+    # tilt to 15 degrees changes the local area by at most a few per cent
+    assert ((z > 1.35) & (z < 2.1) | (z < 1 / 1.35) & (z > 1 / 2.1)).all(), z
+    assert (z > 1).any() and (z < 1).any()
+    assert (abs(np.log(zooms(orbit_fraction=1.0))) > np.log(1.6)).mean() < 0.4
+    # zoom_fraction 0 draws nothing: the pairs of earlier runs are unchanged
+    a = HomographyPairs(photo_dir, PairOptions(crop=160, max_keypoints=64, orbit_fraction=0.5))
+    b = HomographyPairs(photo_dir, PairOptions(crop=160, max_keypoints=64, orbit_fraction=0.5, zoom_fraction=0.0))
+    assert all(np.array_equal(a.get(i).H, b.get(i).H) for i in range(6))
+    with pytest.raises(ValueError, match="zoom_fraction"):
+        PairOptions(zoom_fraction=-0.1)
+
+
 def test_weighted_folders(tmp_path, photo_dir):
     import shutil
 

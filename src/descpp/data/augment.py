@@ -72,6 +72,25 @@ def random_orbit_homography(rng: np.random.Generator, width: int, height: int, m
     return orbit_homography(width, height, rotation, zoom, tilt, axis, focal)
 
 
+def random_zoom_homography(rng: np.random.Generator, width: int, height: int, max_rotation_deg: float = 180.0,
+                           max_zoom: float = 2.0, max_tilt_deg: float = 15.0) -> np.ndarray:
+    """:func:`orbit_homography` dominated by a strong zoom: |log zoom| uniform in [log(max_zoom) / 2,
+    log(max_zoom)] (1.41-2x in or out for ``max_zoom`` 2), either way alike, roll uniform in
+    ±``max_rotation_deg``, a mild tilt in [0, ``max_tilt_deg``], the orbit's focal range.
+
+    The orbit draws zoom, tilt and roll together and scales zoom by the pair's strength, so a zoom
+    beyond 1.6x is about 7 % of its pairs; these pairs put the invariance table's zoom rows in reach.
+    """
+    if max_zoom <= 1:
+        raise ValueError(f"max_zoom must be > 1 for zoom pairs, got {max_zoom}")
+    rotation = rng.uniform(-1, 1) * max_rotation_deg
+    zoom = math.exp(rng.choice([-1.0, 1.0]) * rng.uniform(0.5, 1.0) * math.log(max_zoom))
+    tilt = rng.uniform(0, 1) * max_tilt_deg
+    axis = rng.uniform(0, 360)
+    focal = max(width, height) * rng.uniform(0.8, 1.6)
+    return orbit_homography(width, height, rotation, zoom, tilt, axis, focal)
+
+
 def warp_points(H: np.ndarray, xy: np.ndarray) -> np.ndarray:
     """Apply homography ``H`` to (N, 2) points."""
     xy = np.asarray(xy, np.float64).reshape(-1, 2)

@@ -15,7 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from ..features import get_extractor
-from .augment import in_front, photometric, random_homography, random_orbit_homography, warp_image, warp_points
+from .augment import (in_front, photometric, random_homography, random_orbit_homography, random_zoom_homography,
+                      warp_image, warp_points)
 from .images import list_images, read_image
 
 
@@ -36,12 +37,16 @@ class PairOptions:
     clean_reference: bool = False   # view A without photometric change (only view B changes)
     orbit_fraction: float | None = None  # share of the warped pairs drawn by the orbit, the rest by the
                                          # corners (None: all by ``warp``)
+    zoom_fraction: float = 0.0      # share of the warped pairs drawn as strong zooms (random_zoom_homography)
+                                    # before the rest is split by ``warp`` / ``orbit_fraction``
 
     def __post_init__(self):
         if self.warp not in ("corners", "orbit"):
             raise ValueError(f"warp must be 'corners' or 'orbit', got {self.warp!r}")
         if self.orbit_fraction is not None and not 0.0 <= float(self.orbit_fraction) <= 1.0:
             raise ValueError(f"orbit_fraction must be in [0, 1] (or unset), got {self.orbit_fraction}")
+        if not 0.0 <= float(self.zoom_fraction) <= 1.0:
+            raise ValueError(f"zoom_fraction must be in [0, 1], got {self.zoom_fraction}")
 
     def draws_orbit(self, rng: np.random.Generator) -> bool:
         """Whether the next warped pair is an orbit warp (draws from ``rng`` only for a mix)."""
@@ -162,9 +167,14 @@ class HomographyPairs:
             view_b = img
         else:
             strength = o.homography_strength * rng.uniform(0.2, 1.0)
-            H = random_orbit_homography(rng, o.crop, o.crop, o.max_rotation_deg, o.max_zoom, o.max_tilt_deg,
-                                        strength) if o.draws_orbit(rng) else \
-                random_homography(rng, o.crop, o.crop, strength=strength)
+            # no draw for zoom_fraction 0, so earlier runs' pairs stay as they were
+            if o.zoom_fraction > 0 and rng.random() < o.zoom_fraction:
+                H = random_zoom_homography(rng, o.crop, o.crop, o.max_rotation_deg, o.max_zoom)
+            elif o.draws_orbit(rng):
+                H = random_orbit_homography(rng, o.crop, o.crop, o.max_rotation_deg, o.max_zoom, o.max_tilt_deg,
+                                            strength)
+            else:
+                H = random_homography(rng, o.crop, o.crop, strength=strength)
             view_b = warp_image(img, H)
         view_a = img if o.clean_reference else \
             photometric(img, rng, o.photometric_strength * rng.uniform(0.0, 1.0), o.motion_blur)

@@ -50,6 +50,8 @@ class TrainConfig:
     max_tilt_deg: float = 70.0      # orbit: out-of-plane tilt drawn in [0, this]
     orbit_fraction: float | None = None  # homography data: share of the warped pairs drawn by the orbit,
                                     # the rest by the corners (None: all by ``warp``)
+    zoom_fraction: float = 0.0      # homography data: share of the warped pairs drawn as strong zooms
+                                    # (1.41-2x in or out for max_zoom 2, any roll, tilt to 15 degrees)
     clean_reference: bool = False   # homography data: photometric change on view B only
     geometry_jitter: bool = False   # each view's geometry inputs under a random similarity (rotation,
                                     # scale, shift) of the keypoint frame: inputs.jitter_geometry

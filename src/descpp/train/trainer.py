@@ -53,7 +53,7 @@ def _source(cfg: TrainConfig, spec: str, cache_dir: Path):
                            identity_fraction=cfg.identity_fraction, warp=cfg.warp,
                            max_rotation_deg=cfg.max_rotation_deg, max_zoom=cfg.max_zoom,
                            max_tilt_deg=cfg.max_tilt_deg, clean_reference=cfg.clean_reference,
-                           orbit_fraction=cfg.orbit_fraction)
+                           orbit_fraction=cfg.orbit_fraction, zoom_fraction=cfg.zoom_fraction)
         return HomographyPairs(where, opts, cfg.seed, cache_dir), cfg.pairs_per_epoch
     if kind == "megadepth":
         from ..data.megadepth import MegaDepthPairs
