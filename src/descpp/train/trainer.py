@@ -70,7 +70,8 @@ class Trainer:
         self.out = Path(cfg.out)
         self.world = int(os.environ.get("WORLD_SIZE", "1"))
         self.rank = int(os.environ.get("RANK", "0"))
-        if self.world > 1 and not dist.is_initialized():
+        self._owns_group = self.world > 1 and not dist.is_initialized()
+        if self._owns_group:
             dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
         self.device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0"))) \
             if torch.cuda.is_available() else torch.device("cpu")
@@ -255,6 +256,11 @@ class Trainer:
             record["replicas_identical"] = self.replicas_identical()
             if log is not None:
                 log.write(json.dumps({"step": self.step, "replicas_identical": record["replicas_identical"]}) + "\n")
+            if self._owns_group:
+                # every rank leaves the group together: a rank that exits while gloo's threads still
+                # serve the others aborts ("terminate called without an active exception")
+                dist.barrier()
+                dist.destroy_process_group()
         if log is not None:
             log.close()
         return record
