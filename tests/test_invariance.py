@@ -103,10 +103,13 @@ def test_zoom_fraction_draws_strong_zooms_both_ways(photo_dir):
     assert ((z > 1.35) & (z < 2.1) | (z < 1 / 1.35) & (z > 1 / 2.1)).all(), z
     assert (z > 1).any() and (z < 1).any()
     assert (abs(np.log(zooms(orbit_fraction=1.0))) > np.log(1.6)).mean() < 0.4
-    # zoom_fraction 0 draws nothing: the pairs of earlier runs are unchanged
-    a = HomographyPairs(photo_dir, PairOptions(crop=160, max_keypoints=64, orbit_fraction=0.5))
-    b = HomographyPairs(photo_dir, PairOptions(crop=160, max_keypoints=64, orbit_fraction=0.5, zoom_fraction=0.0))
-    assert all(np.array_equal(a.get(i).H, b.get(i).H) for i in range(6))
+    # zoom_fraction 0 draws nothing: the pairs of earlier runs are unchanged (an orbit and a corners
+    # pair as the code before zoom_fraction drew them)
+    ds = HomographyPairs(photo_dir, PairOptions(crop=160, max_keypoints=64, orbit_fraction=0.5))
+    before = {0: [[-1.4246978298, -0.0811131233, 199.2119707695], [-0.2604816551, -0.8567807289, 168.3223595295]],
+              2: [[0.9487452165, -0.081817591, 5.9249802497], [-0.0471230735, 0.9450887051, -1.0001580164]]}
+    for i, rows in before.items():
+        np.testing.assert_allclose(ds.get(i).H[:2], rows, atol=1e-6)
     with pytest.raises(ValueError, match="zoom_fraction"):
         PairOptions(zoom_fraction=-0.1)
 
