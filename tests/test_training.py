@@ -1,3 +1,4 @@
+import dataclasses
 import json
 import os
 import socket
@@ -289,6 +290,47 @@ def test_geometry_jitter_is_a_similarity_of_the_keypoint_frame(preset):
     np.testing.assert_array_equal(out, jitter_geometry(geo, cfg, np.random.default_rng(5)))
 
 
+@pytest.mark.parametrize("preset", ["orb", "sift"])
+def test_scale_jitter_moves_each_views_scales_by_one_factor(preset, photo_dir, tmp_path):
+    """Within a view the scale ratios and every other column stay; the factor lies in the range,
+    the two views of a pair get their own, the local frame is left alone, bad ranges refused."""
+    from descpp.config import get_config
+    from descpp.inputs import jitter_scale, prepare_inputs
+    from descpp.train.config import TrainConfig
+    from descpp.train.objective import pair_inputs
+    from descpp.train.trainer import make_dataset
+
+    from .conftest import random_features
+
+    cfg = get_config(preset)
+    j = cfg.geometry.index("scale")
+    _, geo, _ = prepare_inputs(cfg, random_features(200, preset))
+    factors = []
+    for seed in range(40):
+        out = jitter_scale(geo, cfg, np.random.default_rng(seed), 2.0)
+        f = out[:, j] / geo[:, j]
+        np.testing.assert_allclose(f, f[0], rtol=1e-5)
+        np.testing.assert_array_equal(np.delete(out, j, axis=1), np.delete(geo, j, axis=1))
+        factors.append(f[0])
+    assert 0.5 - 1e-6 <= min(factors) < 0.8 and 1.25 < max(factors) <= 2.0 + 1e-6
+    np.testing.assert_array_equal(jitter_scale(geo, cfg, np.random.default_rng(3), 1.0), geo)
+    local = dataclasses.replace(cfg, geometry_frame="local")
+    np.testing.assert_array_equal(jitter_scale(geo, local, np.random.default_rng(3), 2.0), geo)
+    with pytest.raises(ValueError, match="max_factor"):
+        jitter_scale(geo, cfg, np.random.default_rng(0), 0.5)
+    with pytest.raises(ValueError, match="scale_jitter"):
+        TrainConfig(scale_jitter=0.9)
+
+    if preset == "orb":
+        dataset, _ = make_dataset(_cfg(photo_dir, tmp_path), tmp_path / "cache")
+        pair = dataset.get(0)
+        plain = pair_inputs(pair, cfg)
+        moved = pair_inputs(pair, cfg, scale_rng=np.random.default_rng(8), max_scale=2.0)
+        fa, fb = (float(m[1][0, j] / p[1][0, j]) for p, m in ((plain[0], moved[0]), (plain[1], moved[1])))
+        assert fa != pytest.approx(fb) and all(0.5 <= f <= 2.0 for f in (fa, fb))
+        assert torch.equal(plain[0][0], moved[0][0]) and torch.equal(plain[2].pos, moved[2].pos)
+
+
 def test_jittered_zorder_reorders_rows_and_the_labels_follow_them(photo_dir, tmp_path):
     """Order jitter permutes each view's rows (another order than Z-order) and nothing else: the
     same keypoints with the same descriptors and geometry, and the labels pair up the same
@@ -344,13 +386,14 @@ def test_shared_roll_turns_both_views_alike_and_leaves_the_labels(photo_dir, tmp
     assert torch.equal(plain[2].pos, rolled[2].pos) and torch.equal(plain[3].anchors, rolled[3].anchors)
 
 
-@pytest.mark.parametrize("jitter", ["geometry_jitter", "order_jitter", "shared_roll"])
+@pytest.mark.parametrize("jitter", [{"geometry_jitter": True}, {"order_jitter": True}, {"shared_roll": True},
+                                    {"scale_jitter": 2.0}], ids=lambda j: next(iter(j)))
 def test_training_with_jitter_resumes_bit_for_bit(photo_dir, tmp_path, jitter):
-    straight = Trainer(_cfg(photo_dir, tmp_path / "a", max_steps=3, **{jitter: True}))
+    straight = Trainer(_cfg(photo_dir, tmp_path / "a", max_steps=3, **jitter))
     straight.fit()
-    first = Trainer(_cfg(photo_dir, tmp_path / "b", max_steps=2, **{jitter: True}))
+    first = Trainer(_cfg(photo_dir, tmp_path / "b", max_steps=2, **jitter))
     first.fit()
-    resumed = Trainer(_cfg(photo_dir, tmp_path / "b", max_steps=3, **{jitter: True}))
+    resumed = Trainer(_cfg(photo_dir, tmp_path / "b", max_steps=3, **jitter))
     resumed.fit(resume=True)
     for (k, a), (_, b) in zip(straight.model.state_dict().items(), resumed.model.state_dict().items()):
         assert torch.equal(a, b), k

@@ -206,6 +206,28 @@ def jitter_geometry(geo: np.ndarray, config, rng: np.random.Generator) -> np.nda
     return out.astype(np.float32)
 
 
+def jitter_scale(geo: np.ndarray, config, rng: np.random.Generator, max_factor: float) -> np.ndarray:
+    """The geometry inputs (N, G) of one view with every ``scale`` column times one factor drawn
+    log-uniformly in [1 / max_factor, max_factor]; the other columns as they are. A zoom by z
+    multiplies a scene point's detected scale by z while the detector's scale range stays the
+    same, so across two views only scale ratios within a view carry information; a network
+    trained with each view's scales under its own factor cannot rest its gain on absolute scale
+    agreeing between the views (the zoom oracle of the model card's segment 9 put two thirds of
+    the 2x zoom loss there). Inputs in the ``local`` frame hold scale ratios already: returned
+    as they are."""
+    if max_factor < 1.0:
+        raise ValueError(f"the scale jitter's max_factor must be >= 1, got {max_factor}")
+    if "scale" not in config.geometry:
+        raise ValueError(f"preset {config.preset!r} has no scale column to jitter "
+                         f"({', '.join(config.geometry)})")
+    out = np.array(geo, np.float32, copy=True)
+    if config.geometry_frame == "local":
+        return out
+    out[:, config.geometry.index("scale")] *= np.float32(np.exp(rng.uniform(-np.log(max_factor),
+                                                                         np.log(max_factor))))
+    return out
+
+
 def jittered_zorder(xy: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """The Z-order permutation (N,) of keypoints ``xy`` (N, 2, pixels) after a random similarity
     of the pixel frame: rotation uniform over the circle, scale log-uniform in [1/2, 2], a shift

@@ -55,6 +55,8 @@ class TrainConfig:
     clean_reference: bool = False   # homography data: photometric change on view B only
     geometry_jitter: bool = False   # each view's geometry inputs under a random similarity (rotation,
                                     # scale, shift) of the keypoint frame: inputs.jitter_geometry
+    scale_jitter: float = 1.0       # each view's scale inputs times its own factor, log-uniform in
+                                    # [1/this, this] (1: off): inputs.jitter_scale
     shared_roll: bool = False       # both views' geometry inputs under one random roll of the keypoint
                                     # frame (the pair as a rolled camera sees it): train/objective.pair_inputs
     roll_ensemble: int | None = None  # train (and validate) the mean of the network over K rolls of the
@@ -87,6 +89,8 @@ class TrainConfig:
             raise ValueError(f"bf16 must be true, false or 'auto', got {self.bf16!r}")
         if not 0.0 <= float(self.identity_fraction) <= 1.0:
             raise ValueError(f"identity_fraction must be in [0, 1], got {self.identity_fraction}")
+        if not float(self.scale_jitter) >= 1.0:
+            raise ValueError(f"scale_jitter must be >= 1 (1: off), got {self.scale_jitter}")
         if self.mix_data is not None:
             self.mix_source()
 
