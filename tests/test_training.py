@@ -149,6 +149,18 @@ def test_boolean_options_can_be_switched_off_from_the_command_line(tmp_path):
     assert build_parser().parse_args(["train", "--data", "x"]).val_invariance is None  # the YAML's value stands
 
 
+def test_every_training_option_has_help_with_its_default(capsys):
+    from descpp.cli import build_parser
+
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["train", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    for f in dataclasses.fields(TrainConfig):
+        assert f.metadata.get("help"), f.name
+    assert "--scale-jitter SCALE_JITTER each view's scale inputs times its own factor" in text
+    assert "peak learning rate (AdamW) [0.001]" in text and "--no-order-jitter each view's rows" in text
+
+
 @pytest.mark.parametrize("options", [dict(binary_loss="tanh"), dict(nce_weight=0.5, nce_temperature=0.1)])
 def test_loss_variants_train(photo_dir, tmp_path, options):
     tr = Trainer(_cfg(photo_dir, tmp_path, pairs_per_epoch=2, epochs=30, warmup_steps=1, lr=3e-3, **options))

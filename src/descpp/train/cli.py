@@ -18,13 +18,16 @@ def register(sub):
     p.add_argument("--json", action="store_true", help="print the last metrics record as JSON")
     for name, f in _FLAGS.items():
         flag = "--" + name.replace("_", "-")
+        text = f.metadata["help"].replace("%", "%%")
+        if f.default not in (None, ""):
+            text += f" [{f.default}]"
         if f.type in ("bool", bool, "bool | str"):  # --flag / --no-flag: a YAML value can be overridden either way
-            p.add_argument(flag, dest=name, action=argparse.BooleanOptionalAction, default=None)
+            p.add_argument(flag, dest=name, action=argparse.BooleanOptionalAction, default=None, help=text)
         else:
             kind = {"int": int, "float": float}.get(str(f.type).split(" ")[0], str)
             if name in ("max_steps", "threads"):
                 kind = int
-            p.add_argument(flag, dest=name, type=kind, default=None)
+            p.add_argument(flag, dest=name, type=kind, default=None, help=text)
     p.set_defaults(func=run)
 
 

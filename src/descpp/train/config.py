@@ -6,75 +6,86 @@ from dataclasses import dataclass
 from pathlib import Path
 
 
+def _option(default, help: str):
+    """A training option: its default and the one-line help ``descpp train --help`` shows."""
+    return dataclasses.field(default=default, metadata={"help": help})
+
+
 @dataclass
 class TrainConfig:
-    preset: str = "orb"
-    data: str = ""                  # "homography:DIR" or "megadepth:ROOT"
-    mix_data: str | None = None     # "KIND:WHERE@SHARE": that share of the pairs from a second source, e.g.
-                                    # "megadepth:ROOT@0.25" (depth pairs beside --data's homography pairs)
-    out: str = "runs/train"
-    val: str | None = None          # folder of held-out images for the per-epoch MMA
-    block: str = "mamba-afts"
-    init: str | None = None         # start from these weights (a .safetensors, an authors' .pt, "default",
-                                    # a registry name) instead of the identity; --resume takes precedence
-    dropout: float | None = None    # None: the preset's (0.1, the authors')
-    lr: float = 1e-3
-    weight_decay: float = 0.01
-    grad_clip: float | None = None  # clip the global gradient norm to this (None: no clipping)
-    warmup_steps: int = 500
-    min_lr_ratio: float = 0.01      # cosine decay to 1 % of lr
-    batch_size: int = 16            # pairs per optimiser step (over all processes)
-    epochs: int = 50
-    pairs_per_epoch: int = 800      # homography data; MegaDepth uses 300 pairs per scene
-    max_steps: int | None = None    # stop early (the schedule still spans all epochs)
-    seed: int = 42
-    crop: int = 512
-    max_keypoints: int = 2048
-    boost_weight: float = 1.0
-    loss_bins: int = 10             # FastAP histogram bins over [0, max distance] (the paper: 10)
-    binary_loss: str = "ste"        # ORB: "ste" (sign forward, tanh gradient; the authors') or "tanh"
-                                    # (loss on the tanh values: a bit's move towards flipping shows)
-    nce_weight: float = 0.0         # weight of the softmax term over the other view (0: the paper's loss)
-    nce_temperature: float = 0.05
-    unmatched_weight: float = 0.0   # weight of the term for keypoints without a correspondence
-    unmatched_margin: float = 0.3   # similarity (a.b / D for ORB, cosine for float) they must stay below
-    bf16: bool | str = "auto"     # bf16 autocast: True, False, or "auto" (on CUDA, and on CPUs that
-                                    # multiply bf16 natively: AMX / AVX512-BF16; elsewhere it is emulated, slower)
-    resample: bool = False          # new random views every epoch (re-extracts features)
-    motion_blur: bool = False
-    identity_fraction: float = 0.0  # homography data: pairs with photometric change only
-    warp: str = "corners"           # homography data: "corners" (roll ±30, zoom 0.7-1.4, corner shifts)
-                                    # or "orbit" (a camera orbiting the plane, the three ranges below)
-    max_rotation_deg: float = 180.0 # orbit: in-plane roll drawn uniformly in ±this
-    max_zoom: float = 2.0           # orbit: zoom drawn log-uniformly in [1/this, this]
-    max_tilt_deg: float = 70.0      # orbit: out-of-plane tilt drawn in [0, this]
-    orbit_fraction: float | None = None  # homography data: share of the warped pairs drawn by the orbit,
-                                    # the rest by the corners (None: all by ``warp``)
-    zoom_fraction: float = 0.0      # homography data: share of the warped pairs drawn as strong zooms
-                                    # (1.41-2x in or out for max_zoom 2, any roll, tilt to 15 degrees)
-    clean_reference: bool = False   # homography data: photometric change on view B only
-    geometry_jitter: bool = False   # each view's geometry inputs under a random similarity (rotation,
-                                    # scale, shift) of the keypoint frame: inputs.jitter_geometry
-    scale_jitter: float = 1.0       # each view's scale inputs times its own factor, log-uniform in
-                                    # [1/this, this] (1: off): inputs.jitter_scale
-    shared_roll: bool = False       # both views' geometry inputs under one random roll of the keypoint
-                                    # frame (the pair as a rolled camera sees it): train/objective.pair_inputs
-    roll_ensemble: int | None = None  # train (and validate) the mean of the network over K rolls of the
-                                    # keypoint frame (roll_ensemble.RollEnsemble; stored with the weights); None: the init's
-    blind_geometry: str | None = None  # comma-separated geometry columns the network is fed as zeros
-                                    # (ModelConfig.blind_geometry), e.g. "x,y,orientation"
-    geometry_frame: str | None = None  # "image" or "local" (ModelConfig.geometry_frame; None: the init's)
-    order_jitter: bool = False      # each view's rows in the Z-order of a randomly moved pixel frame
-                                    # (roll, zoom, shift), as real views order them: inputs.jittered_zorder
-    snapshot_every: int | None = None  # steps: also keep OUT/snapshots/step_XXXXXX.safetensors (weights)
-    cache: str | None = None        # feature pool folder (default OUT/cache); runs may share one
-    checkpoint_every: int = 25      # steps
-    val_sequences: int | None = None  # None: every sequence; else half illumination, half viewpoint
-    val_warp: str = "orbit"         # viewpoint validation sequences: "orbit" (strong perspective) or "corners"
-    val_invariance: bool = True     # validate on the invariance table too (descpp eval invariance)
-    tensorboard: bool = False
-    threads: int | None = None
-    megadepth_allow_pickle: bool = False  # the published scene_info files need it; trust the source
+    preset: str = _option("orb", "network preset: orb or sift")
+    data: str = _option("", '"homography:DIR" (pairs warped from the images in DIR; several folders as '
+                            '"homography:A,B@0.5", B drawn with weight 0.5 against 1) or "megadepth:ROOT"')
+    mix_data: str | None = _option(None, '"KIND:WHERE@SHARE": that share of the pairs from a second source, '
+                                         'e.g. "megadepth:ROOT@0.25" (depth pairs beside --data\'s)')
+    out: str = _option("runs/train", "output folder (weights, checkpoint, metrics.jsonl)")
+    val: str | None = _option(None, "folder of held-out photos: validation RG@5 every epoch")
+    block: str = _option("mamba-afts", "context block: mamba-afts (the paper's), aft, transformer or mamba")
+    init: str | None = _option(None, 'start from these weights (a .safetensors, an authors\' .pt, "default", '
+                                     'a registry name) instead of the identity; --resume takes precedence')
+    dropout: float | None = _option(None, "dropout (default: the preset's, 0.1 as the authors')")
+    lr: float = _option(1e-3, "peak learning rate (AdamW)")
+    weight_decay: float = _option(0.01, "AdamW weight decay")
+    grad_clip: float | None = _option(None, "clip the global gradient norm to this (default: no clipping)")
+    warmup_steps: int = _option(500, "linear warm-up steps before the cosine decay")
+    min_lr_ratio: float = _option(0.01, "the cosine decays to this fraction of --lr")
+    batch_size: int = _option(16, "pairs per optimiser step (over all processes)")
+    epochs: int = _option(50, "epochs of the schedule")
+    pairs_per_epoch: int = _option(800, "homography pairs per epoch (MegaDepth: 300 per scene)")
+    max_steps: int | None = _option(None, "stop early at this step (the schedule still spans all epochs)")
+    seed: int = _option(42, "seed of the pairs, their order and every jitter")
+    crop: int = _option(512, "side of the square training views, pixels")
+    max_keypoints: int = _option(2048, "keypoints per view, at most")
+    boost_weight: float = _option(1.0, "weight of the booster term (the paper: 1)")
+    loss_bins: int = _option(10, "FastAP histogram bins over [0, max distance] (the paper: 10)")
+    binary_loss: str = _option("ste", 'ORB: "ste" (sign forward, tanh gradient; the authors\') or "tanh" '
+                                      '(the loss on the tanh values)')
+    nce_weight: float = _option(0.0, "weight of the softmax term over the other view (0: the paper's loss)")
+    nce_temperature: float = _option(0.05, "temperature of the softmax terms")
+    unmatched_weight: float = _option(0.0, "weight of the term for keypoints without a correspondence")
+    unmatched_margin: float = _option(0.3, "similarity (a.b / D for ORB, cosine for float) unmatched "
+                                           "keypoints must stay below")
+    bf16: bool | str = _option("auto", 'bf16 autocast: true, false or "auto" (on CUDA, and on CPUs that '
+                                       'multiply bf16 natively: AMX / AVX512-BF16; elsewhere it is emulated, slower)')
+    resample: bool = _option(False, "new random views every epoch (re-extracts features)")
+    motion_blur: bool = _option(False, "homography data: random motion blur in the photometric change")
+    identity_fraction: float = _option(0.0, "homography data: share of pairs with photometric change only")
+    warp: str = _option("corners", 'homography data: "corners" (roll ±30°, zoom 0.7-1.4, corner shifts) or '
+                                   '"orbit" (a camera orbiting the plane, the three ranges below)')
+    max_rotation_deg: float = _option(180.0, "orbit: in-plane roll drawn uniformly in ±this")
+    max_zoom: float = _option(2.0, "orbit: zoom drawn log-uniformly in [1/this, this]")
+    max_tilt_deg: float = _option(70.0, "orbit: out-of-plane tilt drawn in [0, this]")
+    orbit_fraction: float | None = _option(None, "homography data: share of the warped pairs drawn by the "
+                                                 "orbit, the rest by the corners (default: all by --warp)")
+    zoom_fraction: float = _option(0.0, "homography data: share of the warped pairs drawn as strong zooms "
+                                        "(1.41-2x in or out for max_zoom 2, any roll, tilt to 15°)")
+    clean_reference: bool = _option(False, "homography data: photometric change on view B only")
+    geometry_jitter: bool = _option(False, "each view's geometry inputs under a random similarity (rotation, "
+                                           "scale, shift) of the keypoint frame: inputs.jitter_geometry")
+    scale_jitter: float = _option(1.0, "each view's scale inputs times its own factor, log-uniform in "
+                                       "[1/this, this] (1: off): inputs.jitter_scale")
+    shared_roll: bool = _option(False, "both views' geometry inputs under one random roll of the keypoint "
+                                       "frame (the pair as a rolled camera sees it)")
+    roll_ensemble: int | None = _option(None, "train (and validate) the mean of the network over K rolls of "
+                                              "the keypoint frame, stored with the weights (default: the init's)")
+    blind_geometry: str | None = _option(None, 'comma-separated geometry columns the network is fed as zeros, '
+                                               'e.g. "x,y,orientation"')
+    geometry_frame: str | None = _option(None, '"image" or "local" (each keypoint\'s neighbourhood in its own '
+                                               'frame; default: the init\'s)')
+    order_jitter: bool = _option(False, "each view's rows in the Z-order of a randomly moved pixel frame "
+                                        "(roll, zoom, shift), as real views order them")
+    snapshot_every: int | None = _option(None, "also keep OUT/snapshots/step_XXXXXX.safetensors every this "
+                                               "many steps")
+    cache: str | None = _option(None, "feature pool folder (default OUT/cache); runs may share one")
+    checkpoint_every: int = _option(25, "write OUT/checkpoint.safetensors (for --resume) every this many steps")
+    val_sequences: int | None = _option(None, "validation sequences (default: all), half illumination, "
+                                              "half viewpoint")
+    val_warp: str = _option("orbit", 'viewpoint validation sequences: "orbit" (strong perspective) or "corners"')
+    val_invariance: bool = _option(True, "validate on the invariance table too (descpp eval invariance)")
+    tensorboard: bool = _option(False, "also log to TensorBoard (OUT/tb)")
+    threads: int | None = _option(None, "torch threads (default: torch's)")
+    megadepth_allow_pickle: bool = _option(False, "unpickle the published MegaDepth scene_info files "
+                                                  "(they need it; trust the source)")
 
     def __post_init__(self):
         if self.grad_clip is not None and float(self.grad_clip) <= 0:
