@@ -343,6 +343,43 @@ def test_scale_jitter_moves_each_views_scales_by_one_factor(preset, photo_dir, t
         assert torch.equal(plain[0][0], moved[0][0]) and torch.equal(plain[2].pos, moved[2].pos)
 
 
+def test_zoom_jitter_scales_positions_and_scales_by_one_factor(photo_dir, tmp_path):
+    """Positions (about the image centre) and scales move by one factor per view, orientations
+    stay; the two views of a pair get their own factor."""
+    from descpp.config import get_config
+    from descpp.inputs import jitter_zoom, prepare_inputs
+    from descpp.train.config import TrainConfig
+    from descpp.train.objective import pair_inputs
+    from descpp.train.trainer import make_dataset
+
+    from .conftest import random_features
+
+    cfg = get_config("orb")
+    _, geo, _ = prepare_inputs(cfg, random_features(200, "orb"))
+    factors = []
+    for seed in range(40):
+        out = jitter_zoom(geo, cfg, np.random.default_rng(seed), 2.0)
+        f = out[:, :3] / geo[:, :3]
+        np.testing.assert_allclose(f, f[0, 0], rtol=1e-5)
+        np.testing.assert_array_equal(out[:, 3], geo[:, 3])
+        factors.append(f[0, 0])
+    assert 0.5 - 1e-6 <= min(factors) < 0.8 and 1.25 < max(factors) <= 2.0 + 1e-6
+    local = dataclasses.replace(cfg, geometry_frame="local")
+    np.testing.assert_array_equal(jitter_zoom(geo, local, np.random.default_rng(3), 2.0), geo)
+    with pytest.raises(ValueError, match="max_factor"):
+        jitter_zoom(geo, cfg, np.random.default_rng(0), 0.9)
+    with pytest.raises(ValueError, match="zoom_jitter"):
+        TrainConfig(zoom_jitter=0.0)
+
+    dataset, _ = make_dataset(_cfg(photo_dir, tmp_path), tmp_path / "cache")
+    pair = dataset.get(0)
+    plain = pair_inputs(pair, cfg)
+    moved = pair_inputs(pair, cfg, zoom_rng=np.random.default_rng(8), max_zoom=2.0)
+    fa, fb = (float(m[1][0, 2] / p[1][0, 2]) for p, m in ((plain[0], moved[0]), (plain[1], moved[1])))
+    assert fa != pytest.approx(fb)
+    np.testing.assert_allclose(moved[0][1][:, :2].numpy(), fa * plain[0][1][:, :2].numpy(), rtol=1e-5)
+
+
 def test_jittered_zorder_reorders_rows_and_the_labels_follow_them(photo_dir, tmp_path):
     """Order jitter permutes each view's rows (another order than Z-order) and nothing else: the
     same keypoints with the same descriptors and geometry, and the labels pair up the same
@@ -399,7 +436,7 @@ def test_shared_roll_turns_both_views_alike_and_leaves_the_labels(photo_dir, tmp
 
 
 @pytest.mark.parametrize("jitter", [{"geometry_jitter": True}, {"order_jitter": True}, {"shared_roll": True},
-                                    {"scale_jitter": 2.0}], ids=lambda j: next(iter(j)))
+                                    {"scale_jitter": 2.0}, {"zoom_jitter": 2.0}], ids=lambda j: next(iter(j)))
 def test_training_with_jitter_resumes_bit_for_bit(photo_dir, tmp_path, jitter):
     straight = Trainer(_cfg(photo_dir, tmp_path / "a", max_steps=3, **jitter))
     straight.fit()

@@ -228,6 +228,25 @@ def jitter_scale(geo: np.ndarray, config, rng: np.random.Generator, max_factor: 
     return out
 
 
+def jitter_zoom(geo: np.ndarray, config, rng: np.random.Generator, max_factor: float) -> np.ndarray:
+    """The geometry inputs (N, G) of one view as a zoom of the keypoint frame about the image centre
+    would give them: positions and ``scale`` columns times one factor drawn log-uniformly in
+    [1 / max_factor, max_factor], orientations as they are. Beside :func:`jitter_scale`: with
+    the scale input closed that way a network leans on the positions instead (the model card's
+    segment 10), so this closes both. Inputs in the ``local`` frame are unchanged by a zoom:
+    returned as they are."""
+    if max_factor < 1.0:
+        raise ValueError(f"the zoom jitter's max_factor must be >= 1, got {max_factor}")
+    out = np.array(geo, np.float32, copy=True)
+    if config.geometry_frame == "local":
+        return out
+    f = np.float32(np.exp(rng.uniform(-np.log(max_factor), np.log(max_factor))))
+    out[:, :2] *= f
+    if "scale" in config.geometry:
+        out[:, config.geometry.index("scale")] *= f
+    return out
+
+
 def jittered_zorder(xy: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """The Z-order permutation (N,) of keypoints ``xy`` (N, 2, pixels) after a random similarity
     of the pixel frame: rotation uniform over the circle, scale log-uniform in [1/2, 2], a shift

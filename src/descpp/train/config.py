@@ -64,6 +64,9 @@ class TrainConfig:
                                            "scale, shift) of the keypoint frame: inputs.jitter_geometry")
     scale_jitter: float = _option(1.0, "each view's scale inputs times its own factor, log-uniform in "
                                        "[1/this, this] (1: off): inputs.jitter_scale")
+    zoom_jitter: float = _option(1.0, "each view's positions and scale inputs times its own factor, "
+                                      "log-uniform in [1/this, this], as a zoom of the keypoint frame "
+                                      "(1: off): inputs.jitter_zoom")
     shared_roll: bool = _option(False, "both views' geometry inputs under one random roll of the keypoint "
                                        "frame (the pair as a rolled camera sees it)")
     roll_ensemble: int | None = _option(None, "train (and validate) the mean of the network over K rolls of "
@@ -102,6 +105,8 @@ class TrainConfig:
             raise ValueError(f"identity_fraction must be in [0, 1], got {self.identity_fraction}")
         if not float(self.scale_jitter) >= 1.0:
             raise ValueError(f"scale_jitter must be >= 1 (1: off), got {self.scale_jitter}")
+        if not float(self.zoom_jitter) >= 1.0:
+            raise ValueError(f"zoom_jitter must be >= 1 (1: off), got {self.zoom_jitter}")
         if self.mix_data is not None:
             self.mix_source()
 

@@ -8,7 +8,7 @@ from contextlib import nullcontext
 import numpy as np
 import torch
 
-from ..inputs import jitter_geometry, jitter_scale, jittered_zorder, prepare_inputs, reorder_rows, roll_geometry
+from ..inputs import jitter_geometry, jitter_scale, jitter_zoom, jittered_zorder, prepare_inputs, reorder_rows, roll_geometry
 from ..model.descpp import straight_through_sign
 from ..roll_ensemble import with_roll_ensemble
 from .loss import booster_terms, make_labels, pair_ap, pair_nce, unmatched_nce
@@ -18,7 +18,8 @@ from .loss import booster_terms, make_labels, pair_ap, pair_nce, unmatched_nce
 STAT_KEYS = ("ap", "ap_orig", "boost", "nce", "ap_sign", "unmatched")
 
 
-def pair_inputs(pair, config, rng=None, order_rng=None, roll_rng=None, scale_rng=None, max_scale: float = 1.0):
+def pair_inputs(pair, config, rng=None, order_rng=None, roll_rng=None, scale_rng=None, max_scale: float = 1.0,
+                zoom_rng=None, max_zoom: float = 1.0):
     """Network inputs of both views in Z-order and the labels of both directions.
 
     Returns ``((desc_a, geo_a), (desc_b, geo_b), labels_ab, labels_ba)``: (N, D) / (N, G) float
@@ -32,7 +33,8 @@ def pair_inputs(pair, config, rng=None, order_rng=None, roll_rng=None, scale_rng
     learns to work in every rolled frame without learning, as with ``rng``, that positions carry
     nothing (the model card's segment 8: it does not make a roll ensemble keep the gain). With
     ``scale_rng`` each view's scale inputs are times their own factor within [1 / max_scale,
-    max_scale] (:func:`descpp.inputs.jitter_scale`). The labels, which come from the keypoints
+    max_scale] (:func:`descpp.inputs.jitter_scale`); with ``zoom_rng`` each view's positions and
+    scales are, within [1 / max_zoom, max_zoom] (:func:`descpp.inputs.jitter_zoom`). The labels, which come from the keypoints
     themselves, follow the rows.
     """
     da, ga, pa = prepare_inputs(config, pair.feats_a)
@@ -45,6 +47,8 @@ def pair_inputs(pair, config, rng=None, order_rng=None, roll_rng=None, scale_rng
         ga, gb = jitter_geometry(ga, config, rng), jitter_geometry(gb, config, rng)
     if scale_rng is not None:
         ga, gb = jitter_scale(ga, config, scale_rng, max_scale), jitter_scale(gb, config, scale_rng, max_scale)
+    if zoom_rng is not None:
+        ga, gb = jitter_zoom(ga, config, zoom_rng, max_zoom), jitter_zoom(gb, config, zoom_rng, max_zoom)
     if roll_rng is not None:
         theta = roll_rng.uniform(-np.pi, np.pi)
         ga, gb = roll_geometry(ga, config, theta), roll_geometry(gb, config, theta)

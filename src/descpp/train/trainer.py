@@ -163,7 +163,8 @@ class Trainer:
             return np.random.default_rng([cfg.seed, self.step, i, stream]) if wanted else None
         pairs = [pair_inputs(self.get_pair(i, self.step), model.config, rng(i, 7, cfg.geometry_jitter),
                              rng(i, 11, cfg.order_jitter), rng(i, 13, cfg.shared_roll),
-                             rng(i, 17, cfg.scale_jitter > 1.0), cfg.scale_jitter)
+                             rng(i, 17, cfg.scale_jitter > 1.0), cfg.scale_jitter,
+                             rng(i, 19, cfg.zoom_jitter > 1.0), cfg.zoom_jitter)
                  for i in self.pair_indices(self.step)]
         timings = {"data": time.perf_counter() - t_start, "forward": 0.0, "loss": 0.0, "backward": 0.0}
         pairs = [p for p in pairs if len(p[2].anchors) + len(p[3].anchors) > 0]  # views sharing no keypoint
