@@ -302,6 +302,21 @@ def test_geometry_jitter_is_a_similarity_of_the_keypoint_frame(preset):
     np.testing.assert_array_equal(out, jitter_geometry(geo, cfg, np.random.default_rng(5)))
 
 
+def _first_pair_views(photo_dir, tmp_path, cfg, **jitter):
+    """``pair_inputs`` of the first training pair of ``_cfg``'s data, plain and with ``jitter``."""
+    from descpp.train.objective import pair_inputs
+    from descpp.train.trainer import make_dataset
+
+    dataset, _ = make_dataset(_cfg(photo_dir, tmp_path), tmp_path / "cache")
+    pair = dataset.get(0)
+    return pair_inputs(pair, cfg), pair_inputs(pair, cfg, **jitter)
+
+
+def _assert_log_uniform_span(factors, max_factor):
+    """Factors drawn log-uniformly in [1/max_factor, max_factor] reach well into both halves."""
+    assert 1 / max_factor - 1e-6 <= min(factors) < 0.8 and 1.25 < max(factors) <= max_factor + 1e-6
+
+
 @pytest.mark.parametrize("preset", ["orb", "sift"])
 def test_scale_jitter_moves_each_views_scales_by_one_factor(preset, photo_dir, tmp_path):
     """Within a view the scale ratios and every other column stay; the factor lies in the range,
@@ -309,8 +324,6 @@ def test_scale_jitter_moves_each_views_scales_by_one_factor(preset, photo_dir, t
     from descpp.config import get_config
     from descpp.inputs import jitter_scale, prepare_inputs
     from descpp.train.config import TrainConfig
-    from descpp.train.objective import pair_inputs
-    from descpp.train.trainer import make_dataset
 
     from .conftest import random_features
 
@@ -324,7 +337,7 @@ def test_scale_jitter_moves_each_views_scales_by_one_factor(preset, photo_dir, t
         np.testing.assert_allclose(f, f[0], rtol=1e-5)
         np.testing.assert_array_equal(np.delete(out, j, axis=1), np.delete(geo, j, axis=1))
         factors.append(f[0])
-    assert 0.5 - 1e-6 <= min(factors) < 0.8 and 1.25 < max(factors) <= 2.0 + 1e-6
+    _assert_log_uniform_span(factors, 2.0)
     np.testing.assert_array_equal(jitter_scale(geo, cfg, np.random.default_rng(3), 1.0), geo)
     local = dataclasses.replace(cfg, geometry_frame="local")
     np.testing.assert_array_equal(jitter_scale(geo, local, np.random.default_rng(3), 2.0), geo)
@@ -334,10 +347,7 @@ def test_scale_jitter_moves_each_views_scales_by_one_factor(preset, photo_dir, t
         TrainConfig(scale_jitter=0.9)
 
     if preset == "orb":
-        dataset, _ = make_dataset(_cfg(photo_dir, tmp_path), tmp_path / "cache")
-        pair = dataset.get(0)
-        plain = pair_inputs(pair, cfg)
-        moved = pair_inputs(pair, cfg, scale_rng=np.random.default_rng(8), max_scale=2.0)
+        plain, moved = _first_pair_views(photo_dir, tmp_path, cfg, scale_rng=np.random.default_rng(8), max_scale=2.0)
         fa, fb = (float(m[1][0, j] / p[1][0, j]) for p, m in ((plain[0], moved[0]), (plain[1], moved[1])))
         assert fa != pytest.approx(fb) and all(0.5 <= f <= 2.0 for f in (fa, fb))
         assert torch.equal(plain[0][0], moved[0][0]) and torch.equal(plain[2].pos, moved[2].pos)
@@ -349,8 +359,6 @@ def test_zoom_jitter_scales_positions_and_scales_by_one_factor(photo_dir, tmp_pa
     from descpp.config import get_config
     from descpp.inputs import jitter_zoom, prepare_inputs
     from descpp.train.config import TrainConfig
-    from descpp.train.objective import pair_inputs
-    from descpp.train.trainer import make_dataset
 
     from .conftest import random_features
 
@@ -363,7 +371,7 @@ def test_zoom_jitter_scales_positions_and_scales_by_one_factor(photo_dir, tmp_pa
         np.testing.assert_allclose(f, f[0, 0], rtol=1e-5)
         np.testing.assert_array_equal(out[:, 3], geo[:, 3])
         factors.append(f[0, 0])
-    assert 0.5 - 1e-6 <= min(factors) < 0.8 and 1.25 < max(factors) <= 2.0 + 1e-6
+    _assert_log_uniform_span(factors, 2.0)
     local = dataclasses.replace(cfg, geometry_frame="local")
     np.testing.assert_array_equal(jitter_zoom(geo, local, np.random.default_rng(3), 2.0), geo)
     with pytest.raises(ValueError, match="max_factor"):
@@ -371,10 +379,7 @@ def test_zoom_jitter_scales_positions_and_scales_by_one_factor(photo_dir, tmp_pa
     with pytest.raises(ValueError, match="zoom_jitter"):
         TrainConfig(zoom_jitter=0.0)
 
-    dataset, _ = make_dataset(_cfg(photo_dir, tmp_path), tmp_path / "cache")
-    pair = dataset.get(0)
-    plain = pair_inputs(pair, cfg)
-    moved = pair_inputs(pair, cfg, zoom_rng=np.random.default_rng(8), max_zoom=2.0)
+    plain, moved = _first_pair_views(photo_dir, tmp_path, cfg, zoom_rng=np.random.default_rng(8), max_zoom=2.0)
     fa, fb = (float(m[1][0, 2] / p[1][0, 2]) for p, m in ((plain[0], moved[0]), (plain[1], moved[1])))
     assert fa != pytest.approx(fb)
     np.testing.assert_allclose(moved[0][1][:, :2].numpy(), fa * plain[0][1][:, :2].numpy(), rtol=1e-5)
@@ -420,14 +425,9 @@ def test_shared_roll_turns_both_views_alike_and_leaves_the_labels(photo_dir, tmp
     same): the pair as a rolled camera sees it."""
     from descpp.config import get_config
     from descpp.inputs import roll_geometry
-    from descpp.train.objective import pair_inputs
-    from descpp.train.trainer import make_dataset
 
     cfg = get_config("orb")
-    dataset, _ = make_dataset(_cfg(photo_dir, tmp_path), tmp_path / "cache")
-    pair = dataset.get(0)
-    plain = pair_inputs(pair, cfg)
-    rolled = pair_inputs(pair, cfg, roll_rng=np.random.default_rng(4))
+    plain, rolled = _first_pair_views(photo_dir, tmp_path, cfg, roll_rng=np.random.default_rng(4))
     theta = np.random.default_rng(4).uniform(-np.pi, np.pi)
     for (d0, g0), (d1, g1) in ((plain[0], rolled[0]), (plain[1], rolled[1])):
         assert torch.equal(d0, d1)

@@ -215,17 +215,10 @@ def jitter_scale(geo: np.ndarray, config, rng: np.random.Generator, max_factor: 
     agreeing between the views (the zoom oracle of the model card's segment 9 put two thirds of
     the 2x zoom loss there). Inputs in the ``local`` frame hold scale ratios already: returned
     as they are."""
-    if max_factor < 1.0:
-        raise ValueError(f"the scale jitter's max_factor must be >= 1, got {max_factor}")
     if "scale" not in config.geometry:
         raise ValueError(f"preset {config.preset!r} has no scale column to jitter "
                          f"({', '.join(config.geometry)})")
-    out = np.array(geo, np.float32, copy=True)
-    if config.geometry_frame == "local":
-        return out
-    out[:, config.geometry.index("scale")] *= np.float32(np.exp(rng.uniform(-np.log(max_factor),
-                                                                         np.log(max_factor))))
-    return out
+    return _times_one_factor(geo, config, rng, max_factor, "scale", positions=False)
 
 
 def jitter_zoom(geo: np.ndarray, config, rng: np.random.Generator, max_factor: float) -> np.ndarray:
@@ -235,13 +228,22 @@ def jitter_zoom(geo: np.ndarray, config, rng: np.random.Generator, max_factor: f
     the scale input closed that way a network leans on the positions instead (the model card's
     segment 10), so this closes both. Inputs in the ``local`` frame are unchanged by a zoom:
     returned as they are."""
+    return _times_one_factor(geo, config, rng, max_factor, "zoom", positions=True)
+
+
+def _times_one_factor(geo: np.ndarray, config, rng: np.random.Generator, max_factor: float, what: str,
+                      positions: bool) -> np.ndarray:
+    """:func:`jitter_scale` (``positions`` False) and :func:`jitter_zoom` (True): a copy of ``geo``
+    (N, G) with its ``scale`` column, and the positions if asked, times one log-uniform factor;
+    no draw from ``rng`` for local-frame inputs, which are returned as they are."""
     if max_factor < 1.0:
-        raise ValueError(f"the zoom jitter's max_factor must be >= 1, got {max_factor}")
+        raise ValueError(f"the {what} jitter's max_factor must be >= 1, got {max_factor}")
     out = np.array(geo, np.float32, copy=True)
     if config.geometry_frame == "local":
         return out
     f = np.float32(np.exp(rng.uniform(-np.log(max_factor), np.log(max_factor))))
-    out[:, :2] *= f
+    if positions:
+        out[:, :2] *= f
     if "scale" in config.geometry:
         out[:, config.geometry.index("scale")] *= f
     return out
