@@ -11,7 +11,10 @@ neighbour) against the enhanced photo:
   photo (the order the photo gives the same points), every input as detected;
 - ``reference frame``: its positions mapped back into the photo through the inverse of the
   ground-truth homography (and the Z-order of those positions); on zoom rows also the scales / zoom,
-  on rotation rows the orientations stay as detected.
+  on rotation rows the orientations stay as detected;
+- zoom rows, ``covisible context``: the photo's keypoints that the zoomed view also sees enhanced with
+  only each other as context (the others as run), the zoomed view as run: what the photo's wider
+  context costs; ``covisible + frame`` does both, what is left is the views' own content.
 
 The oracles need the ground truth: a diagnosis, not a method. What ``reference frame`` wins back is
 what the network loses by reading the changed view's frame.
@@ -38,7 +41,7 @@ from descpp.matching import match
 from descpp.methods import Method
 from descpp.zorder import zorder_permutation
 
-WAYS = {"zoom": ("raw", "own", "scale / zoom", "reference frame"),
+WAYS = {"zoom": ("raw", "own", "scale / zoom", "reference frame", "covisible context", "covisible + frame"),
         "rotation": ("raw", "own", "reference order", "reference frame")}
 
 
@@ -49,6 +52,19 @@ def in_reference_frame(feats: dict, H: np.ndarray, zoom: float, ref_size) -> dic
     back = np.clip(warp_points(np.linalg.inv(H), feats["keypoints"]), 0, [w - 1, h - 1])
     return dict(feats, keypoints=back.astype(np.float32), image_size=np.asarray(ref_size),
                 scales=np.asarray(feats["scales"]) / zoom)
+
+
+def with_covisible_context(enhancer, ref: dict, e_ref: np.ndarray, H: np.ndarray, size) -> np.ndarray:
+    """``e_ref`` (the photo's enhanced descriptors) with the rows of the keypoints that H maps inside the
+    other view (``size`` = its (W, H)) replaced by their enhancement with only each other as context."""
+    w, h = np.asarray(size, np.float64)
+    p = warp_points(H, ref["keypoints"])
+    inside = np.flatnonzero((p[:, 0] >= 0) & (p[:, 0] < w) & (p[:, 1] >= 0) & (p[:, 1] < h))
+    out = e_ref.copy()
+    if len(inside):
+        sub = {k: (np.asarray(v)[inside] if k != "image_size" else v) for k, v in ref.items()}
+        out[inside] = enhancer.enhance(sub)["descriptors"]
+    return out
 
 
 def in_reference_order(enhancer, feats: dict, H: np.ndarray) -> np.ndarray:
@@ -89,6 +105,9 @@ def evaluate(enhancer, images: list[Path], n_features: int, cache_dir: Path | No
                      "reference frame": (e_ref, enhancer.enhance(moved)["descriptors"])}
             if family == "zoom":
                 pairs["scale / zoom"] = (e_ref, enhancer.enhance(dict(other, scales=moved["scales"]))["descriptors"])
+                e_cov = with_covisible_context(enhancer, ref, e_ref, H, other["image_size"])
+                pairs["covisible context"] = (e_cov, pairs["own"][1])
+                pairs["covisible + frame"] = (e_cov, pairs["reference frame"][1])
             else:
                 pairs["reference order"] = (e_ref, in_reference_order(enhancer, other, H))
             for way, (d1, d2) in pairs.items():

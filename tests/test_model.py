@@ -85,3 +85,76 @@ def test_zero_keypoints_through_the_module():
     out = m(torch.zeros(0, 256), torch.zeros(0, 4))
     assert out.shape == (0, 256)
     assert m(torch.zeros(2, 0, 256), torch.zeros(2, 0, 4)).shape == (2, 0, 256)
+
+
+def _scattered(n=120, seed=0):
+    """ORB-like inputs: ±1 bits, positions in the normalised frame, pyramid scales 1.2^level, angles."""
+    g = torch.Generator().manual_seed(seed)
+    d = torch.randint(0, 2, (n, 256), generator=g).float() * 2 - 1
+    k = torch.cat([torch.rand(n, 2, generator=g) - 0.5, 1.2 ** torch.randint(0, 8, (n, 1), generator=g).float(),
+                   torch.rand(n, 1, generator=g) * 6.28], 1)
+    return d, k
+
+
+def test_a_local_context_as_wide_as_the_image_is_the_papers_global_pooling():
+    m = random_model("orb").eval()
+    wide = random_model("orb", context_radius=1e4).eval()
+    near = random_model("orb", context_radius=0.05).eval()
+    d, k = _scattered()
+    with torch.no_grad():
+        torch.testing.assert_close(wide(d, k), m(d, k), atol=1e-5, rtol=1e-5)
+        assert (near(d, k) - m(d, k)).abs().max() > 1e-2  # a narrow one is another network
+
+
+def _neighbourhood_of(xy, scale, radius):
+    """The network's own neighbourhood weights of ORB inputs with these positions and scales."""
+    m = load_model("orb", context_radius=radius)
+    k = torch.cat([xy, scale[..., None], torch.zeros_like(scale)[..., None]], -1)
+    return m.neighbourhood(k)
+
+
+def test_the_local_aft_pools_only_each_keypoints_neighbourhood_and_a_zoom_keeps_it():
+    from descpp.model.context import AFTSimple
+
+    torch.manual_seed(0)
+    aft = AFTSimple(16).eval()
+    xy = torch.tensor([[[0.0, 0.0], [0.01, 0.0], [0.5, 0.5]]])
+    n = _neighbourhood_of(xy, scale=torch.ones(1, 3), radius=0.02)
+    x = torch.randn(1, 3, 16)
+    far = x.clone()
+    far[0, 2] += 5.0  # the third keypoint is ~35 widths away from the first two
+    with torch.no_grad():
+        a, b = aft(x, None, n), aft(far, None, n)
+        torch.testing.assert_close(a[0, :2], b[0, :2])
+        assert (a[0, 2] - b[0, 2]).abs().max() > 0.1
+        glob = aft(x)  # the global pooling mixes the far keypoint into every row
+        assert (glob[0, 0] - aft(far)[0, 0]).abs().max() > 1e-3
+    zoomed = _neighbourhood_of(2 * xy, scale=2 * torch.ones(1, 3), radius=0.02)
+    torch.testing.assert_close(zoomed, n)
+
+
+def test_a_padded_batch_with_a_local_context_gives_each_image_its_own_output():
+    m = random_model("orb", context_radius=0.1).eval()
+    (d1, k1), (d2, k2) = _scattered(40, 1), _scattered(25, 2)
+    d, k = torch.zeros(2, 40, 256), torch.zeros(2, 40, 4)
+    d[0], k[0], d[1, :25], k[1, :25] = d1, k1, d2, k2
+    mask = torch.zeros(2, 40, dtype=torch.bool)
+    mask[0], mask[1, :25] = True, True
+    with torch.no_grad():
+        out = m(d, k, mask)
+        torch.testing.assert_close(out[0], m(d1, k1), atol=1e-5, rtol=1e-5)
+        torch.testing.assert_close(out[1, :25], m(d2, k2), atol=1e-5, rtol=1e-5)
+
+
+def test_a_local_context_loads_the_papers_keys_and_refuses_what_it_cannot_be():
+    state = load_model("orb").state_dict()
+    load_model("orb", context_radius=0.2).load_state_dict(state)  # strict: the same keys
+    for bad in (-0.1, float("inf"), True):
+        with pytest.raises(ValueError, match="context_radius"):
+            get_config("orb", context_radius=bad)
+    with pytest.raises(ValueError, match="image-frame"):
+        get_config("orb", context_radius=0.2, geometry_frame="local")
+    with pytest.raises(ValueError, match="no AFT"):
+        get_config("orb", context_radius=0.2, block="transformer")
+    sp = random_model("superpoint", context_radius=0.1).eval()  # no scale column: a fixed width
+    assert sp(torch.randn(30, 256), torch.rand(30, 3) - 0.5).shape == (30, 256)

@@ -521,3 +521,18 @@ def test_a_roll_ensemble_run_trains_the_mean_and_its_file_runs_as_one(photo_dir,
     assert Enhancer("orb", weights=path, device="cpu", dtype="fp32", roll_ensemble=1).config.roll_ensemble == 1
     with pytest.raises(ValueError, match="rolls of the keypoint"):
         export_torchscript(load_model("orb", path), tmp_path / "m.pt")
+
+
+def test_a_local_context_run_saves_its_radius_and_exports(photo_dir, tmp_path):
+    from descpp import load_model
+    from descpp.export import export_torchscript
+
+    tr = Trainer(_cfg(photo_dir, tmp_path / "run", context_radius=0.15, max_steps=1))
+    assert tr.model.config.context_radius == 0.15
+    tr.fit()
+    saved = load_model("orb", tmp_path / "run" / "model.safetensors")
+    assert saved.config.context_radius == 0.15
+    d, k = torch.randn(30, 256).sign(), torch.rand(30, 4)
+    path = export_torchscript(saved.eval(), tmp_path / "m.pt")  # the graph carries the local pooling
+    with torch.no_grad():
+        torch.testing.assert_close(torch.jit.load(str(path))(d, k), saved(d, k), atol=1e-5, rtol=1e-5)

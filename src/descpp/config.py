@@ -26,6 +26,13 @@ class ModelConfig:
     of the image); the checkpoint keys are the same for both. ``roll_ensemble`` K > 1 says the
     weights are run as the mean of the network over K rolls of the keypoint frame
     (:class:`descpp.roll_ensemble.RollEnsemble`), as they were trained; image-frame only.
+    ``context_radius`` > 0 makes every AFT branch pool over a Gaussian neighbourhood of each
+    keypoint instead of over all N (:func:`descpp.model.context.gaussian_neighbourhood`): its width
+    is ``context_radius`` times the keypoint's scale column (1 for presets without one), in the
+    normalised frame of the x, y columns (1 = 0.7 x the longer image side). A zoom multiplies the
+    positions and the scales alike, so the neighbourhood covers the same part of the scene, where
+    the paper's global pooling (0, the default) sees a zoomed view's context shrink. The checkpoint
+    keys are the same; image-frame only; O(N^2) instead of O(N).
     """
 
     preset: str
@@ -49,6 +56,7 @@ class ModelConfig:
     blind_geometry: tuple[str, ...] = ()
     geometry_frame: str = "image"
     roll_ensemble: int = 1
+    context_radius: float = 0.0
 
     def __post_init__(self):
         if self.block not in BLOCKS:
@@ -69,6 +77,14 @@ class ModelConfig:
         if self.roll_ensemble > 1 and self.geometry_frame != "image":
             raise ValueError(f"roll_ensemble needs image-frame inputs; geometry_frame {self.geometry_frame!r} "
                              "does not move with a roll")
+        if isinstance(self.context_radius, bool) or not isinstance(self.context_radius, (int, float)) \
+                or not 0.0 <= self.context_radius < float("inf"):
+            raise ValueError(f"context_radius must be a finite number >= 0, got {self.context_radius!r}")
+        if self.context_radius > 0 and self.geometry_frame != "image":
+            raise ValueError(f"context_radius needs image-frame positions; geometry_frame {self.geometry_frame!r} "
+                             "has none")
+        if self.context_radius > 0 and self.block not in ("mamba-afts", "aft"):
+            raise ValueError(f"context_radius makes the AFT pooling local; block {self.block!r} has no AFT")
         if not (len(self.lff_groups) == len(self.lff_dims) == len(self.lff_gammas)):
             raise ValueError("lff_groups, lff_dims and lff_gammas must have one entry per group")
         if any(d % 2 for d in self.lff_dims):

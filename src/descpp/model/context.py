@@ -15,8 +15,27 @@ from .mamba import Mamba
 EPS = 1e-6
 
 
+def gaussian_neighbourhood(xy: torch.Tensor, sigma: torch.Tensor) -> torch.Tensor:
+    """Weights ``exp(-|p_i - p_j|^2 / (2 sigma_i^2))`` of every keypoint j in the neighbourhood of i.
+
+    Args:
+        xy: (B, N, 2) positions; sigma: (B, N) widths > 0, in the units of ``xy``.
+    Returns:
+        (B, N, N) float32, row i for keypoint i (1 on the diagonal).
+    """
+    xy = xy.float()
+    sq = (xy * xy).sum(-1)
+    d2 = (sq[..., :, None] + sq[..., None, :] - 2 * xy @ xy.transpose(-1, -2)).clamp_min(0)
+    return torch.exp(-d2 / (2 * sigma.float()[..., None] ** 2))
+
+
 class AFTSimple(nn.Module):
-    """Attention-free transformer (AFT-Simple) with its own residual + LayerNorm."""
+    """Attention-free transformer (AFT-Simple) with its own residual + LayerNorm.
+
+    ``forward(x, mask, neighbourhood)``: x (B, N, D); mask (B, N) True for real rows; with
+    ``neighbourhood`` (B, N, N) weights (:func:`gaussian_neighbourhood`) row i pools
+    ``sum_j n_ij exp(k_j) v_j / sum_j n_ij exp(k_j)`` (per channel) instead of the softmax over all N.
+    """
 
     def __init__(self, dim: int):
         super().__init__()
@@ -26,12 +45,21 @@ class AFTSimple(nn.Module):
         self.proj = nn.Linear(dim, dim)
         self.layer_norm = nn.LayerNorm(dim, eps=EPS)
 
-    def forward(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, mask: torch.Tensor | None = None,
+                neighbourhood: torch.Tensor | None = None) -> torch.Tensor:
         key = self.key(x)
         if mask is not None:  # padded rows take no part in the context
             key = key.masked_fill(~mask[..., None], float("-inf"))
-        weights = torch.softmax(key, dim=1)                        # over the N keypoints
-        context = (weights * self.value(x)).sum(dim=1, keepdim=True)
+        if neighbourhood is None:
+            weights = torch.softmax(key, dim=1)                    # over the N keypoints
+            context = (weights * self.value(x)).sum(dim=1, keepdim=True)
+        else:
+            # shifted by the channel's maximum over all N as the softmax is: exp stays <= 1, and a
+            # neighbourhood's sum stays above 0 unless its keys lie ~80 below that maximum
+            e = torch.exp(key - key.amax(dim=1, keepdim=True))
+            n = neighbourhood.to(e.dtype)
+            den = (n @ e).clamp_min(torch.finfo(e.dtype).tiny)
+            context = (n @ (e * self.value(x))) / den
         y = self.proj(torch.sigmoid(self.query(x)) * context)
         return self.layer_norm(y + x)
 
@@ -48,8 +76,9 @@ class MambaAFTMixer(Mamba):
         self.aft = AFTSimple(dim)
         self.fuse_score = nn.Linear(2 * dim, 2)
 
-    def forward(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
-        aft_out = self.aft(x, mask)
+    def forward(self, x: torch.Tensor, mask: torch.Tensor | None = None,
+                neighbourhood: torch.Tensor | None = None) -> torch.Tensor:
+        aft_out = self.aft(x, mask, neighbourhood)
         mamba_out = super().forward(x)  # causal: padding at the end cannot reach real rows
         # softmax over the two scores = sigmoid of their difference: one lerp, no concatenation
         w, b = self.fuse_score.weight, self.fuse_score.bias
@@ -104,9 +133,16 @@ class ContextLayer(nn.Module):
         self.norm1 = nn.LayerNorm(dim, eps=EPS)
         self.ffn = FeedForward(dim)
 
-    def forward(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, mask: torch.Tensor | None = None,
+                neighbourhood: torch.Tensor | None = None) -> torch.Tensor:
+        """``neighbourhood``: (B, N, N) weights for the AFT pooling (mamba-afts and aft blocks)."""
         mixer = getattr(self, self.mixer_name)
-        out = mixer(x) if self.mixer_name == "mamba" else mixer(x, mask)  # Mamba alone is causal
+        if self.mixer_name == "mamba":
+            out = mixer(x)  # Mamba alone is causal
+        elif self.mixer_name == "attention":
+            out = mixer(x, mask)
+        else:
+            out = mixer(x, mask, neighbourhood)
         return self.ffn(self.norm1(self.dropout(out) + x))
 
 
@@ -115,7 +151,8 @@ class ContextStack(nn.Module):
         super().__init__()
         self.layers = nn.ModuleList(layers)
 
-    def forward(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, mask: torch.Tensor | None = None,
+                neighbourhood: torch.Tensor | None = None) -> torch.Tensor:
         for layer in self.layers:
-            x = layer(x, mask)
+            x = layer(x, mask, neighbourhood)
         return x

@@ -6,7 +6,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..config import ModelConfig
-from .context import EPS, ContextLayer, ContextStack
+from .context import EPS, ContextLayer, ContextStack, gaussian_neighbourhood
 from .encoders import DescriptorEncoder, LearnableFourierEncoder
 
 
@@ -85,13 +85,23 @@ class DescPP(nn.Module):
         if not (torch.compiler.is_compiling() or torch.jit.is_tracing()) and descriptors.shape[1] == 0:
             out = descriptors.new_zeros(descriptors.shape, dtype=torch.float32)
             return out[0] if squeeze else out
+        neighbourhood = self.neighbourhood(keypoints) if self.config.context_radius > 0 else None
         if self.config.blind_geometry:
             keypoints = keypoints * self.geometry_mask.to(keypoints.dtype)
         x = self.denc(descriptors) + self.kenc(keypoints)
         x = self.layer_norm(self.dropout(x))
-        x = self.final_proj(self.attn_proj(x, mask)).float()  # the output activation runs in fp32
+        x = self.final_proj(self.attn_proj(x, mask, neighbourhood)).float()  # the output activation runs in fp32
         x = torch.tanh(x) if self.config.binary else F.normalize(x, dim=-1)
         return x[0] if squeeze else x
+
+    def neighbourhood(self, keypoints: torch.Tensor) -> torch.Tensor:
+        """(B, N, G) geometry inputs (as given, blinded columns included) -> (B, N, N) weights of
+        the local AFT pooling: Gaussian, ``config.context_radius`` times each keypoint's scale wide."""
+        cols = self.config.geometry
+        sigma = keypoints.new_full(keypoints.shape[:-1], self.config.context_radius, dtype=torch.float32)
+        if "scale" in cols:
+            sigma = sigma * keypoints[..., cols.index("scale")].float().abs().clamp_min(EPS)
+        return gaussian_neighbourhood(keypoints[..., :2], sigma)
 
     def set_scan_backend(self, backend: str) -> "DescPP":
         """Use ``backend`` for every Mamba scan in the network (see :mod:`descpp.ops.scan`)."""

@@ -75,6 +75,9 @@ class TrainConfig:
                                                'e.g. "x,y,orientation"')
     geometry_frame: str | None = _option(None, '"image" or "local" (each keypoint\'s neighbourhood in its own '
                                                'frame; default: the init\'s)')
+    context_radius: float | None = _option(None, "AFT pooling over a Gaussian neighbourhood of each keypoint, "
+                                                 "this times its scale column wide in the normalised frame "
+                                                 "(0: the paper's global pooling; default: the init's)")
     order_jitter: bool = _option(False, "each view's rows in the Z-order of a randomly moved pixel frame "
                                         "(roll, zoom, shift), as real views order them")
     snapshot_every: int | None = _option(None, "also keep OUT/snapshots/step_XXXXXX.safetensors every this "

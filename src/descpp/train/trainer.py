@@ -89,6 +89,8 @@ class Trainer:
             inputs["geometry_frame"] = cfg.geometry_frame
         if cfg.roll_ensemble is not None:
             inputs["roll_ensemble"] = cfg.roll_ensemble
+        if cfg.context_radius is not None:
+            inputs["context_radius"] = float(cfg.context_radius)
         if inputs:
             state = self.model.state_dict()
             self.model = DescPP(self.model.config.replace(**inputs))
