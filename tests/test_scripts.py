@@ -77,6 +77,29 @@ def test_zoom_oracle_changes_nothing_for_the_identity_and_maps_the_frame_back(ph
             assert res["own"] == pytest.approx(res["raw"])
 
 
+def test_covisible_context_re_enhances_exactly_the_rows_the_zoomed_view_sees(photo_dir):
+    from descpp import Enhancer
+    from descpp.data.images import read_image
+    from descpp.features import extract
+
+    from .conftest import random_model
+
+    oracle = _load("zoom_oracle")
+    feats = extract(read_image(sorted(Path(photo_dir).iterdir())[0]), "orb", n_features=300)
+    w, h = feats["image_size"]
+    enhancer = Enhancer.from_model(random_model("orb").eval(), dtype="fp32")
+    e_ref = enhancer.enhance(feats)["descriptors"]
+    H = np.array([[2.0, 0, -w / 2], [0, 2.0, -h / 2], [0, 0, 1]])  # a 2x zoom about the centre
+    out = oracle.with_covisible_context(enhancer, feats, e_ref, H, (w, h))
+    xy = feats["keypoints"]
+    inside = (np.abs(xy[:, 0] - w / 2) < w / 4) & (np.abs(xy[:, 1] - h / 2) < h / 4)
+    assert 0 < inside.sum() < len(xy)
+    np.testing.assert_array_equal(out[~inside], e_ref[~inside])
+    sub = {k: (v[inside] if k != "image_size" else v) for k, v in feats.items()}
+    np.testing.assert_array_equal(out[inside], enhancer.enhance(sub)["descriptors"])
+    assert not np.array_equal(out[inside], e_ref[inside])  # a random network reads its context
+
+
 def test_reference_order_returns_the_callers_rows(photo_dir):
     """Rows enhanced in another order come back in the caller's order: an identity ORB network gives the
     raw bits for every row whatever the order (a misplaced row would not match its own descriptor)."""
