@@ -16,6 +16,10 @@ neighbour) against the enhanced photo:
   only each other as context (the others as run), the zoomed view as run: what the photo's wider
   context costs; ``covisible + frame`` does both, what is left is the views' own content.
 
+Zoom rows also count, per pair, the mutual matches and the correct ones (within 3 px) of ``raw`` and
+``own``, and their MMA@3 with only the photo's covisible keypoints matched (``counts``): what the
+keypoints without a counterpart add to the matches.
+
 The oracles need the ground truth: a diagnosis, not a method. What ``reference frame`` wins back is
 what the network loses by reading the changed view's frame.
 
@@ -57,14 +61,28 @@ def in_reference_frame(feats: dict, H: np.ndarray, zoom: float, ref_size) -> dic
 def with_covisible_context(enhancer, ref: dict, e_ref: np.ndarray, H: np.ndarray, size) -> np.ndarray:
     """``e_ref`` (the photo's enhanced descriptors) with the rows of the keypoints that H maps inside the
     other view (``size`` = its (W, H)) replaced by their enhancement with only each other as context."""
-    w, h = np.asarray(size, np.float64)
-    p = warp_points(H, ref["keypoints"])
-    inside = np.flatnonzero((p[:, 0] >= 0) & (p[:, 0] < w) & (p[:, 1] >= 0) & (p[:, 1] < h))
+    inside = covisible_rows(ref, H, size)
     out = e_ref.copy()
     if len(inside):
         sub = {k: (np.asarray(v)[inside] if k != "image_size" else v) for k, v in ref.items()}
         out[inside] = enhancer.enhance(sub)["descriptors"]
     return out
+
+
+def covisible_rows(ref: dict, H: np.ndarray, size) -> np.ndarray:
+    """Indices of the photo's keypoints that H maps inside the other view (``size`` = its (W, H))."""
+    w, h = np.asarray(size, np.float64)
+    p = warp_points(H, ref["keypoints"])
+    return np.flatnonzero((p[:, 0] >= 0) & (p[:, 0] < w) & (p[:, 1] >= 0) & (p[:, 1] < h))
+
+
+def match_counts(d1, d2, kp1, kp2, H: np.ndarray, rows: np.ndarray) -> tuple[int, int]:
+    """Mutual matches of ``d1[rows]`` against ``d2`` and how many lie within 3 px of the truth."""
+    _, idxs = match(np.asarray(d1)[rows], np.asarray(d2))
+    if len(idxs) == 0:
+        return 0, 0
+    err = np.linalg.norm(warp_points(H, kp1[rows][idxs[:, 0]]) - kp2[idxs[:, 1]], axis=1)
+    return len(idxs), int((err <= 3).sum())
 
 
 def in_reference_order(enhancer, feats: dict, H: np.ndarray) -> np.ndarray:
@@ -88,6 +106,8 @@ def evaluate(enhancer, images: list[Path], n_features: int, cache_dir: Path | No
     rows = [(r, c) for r, c in enumerate(DEFAULT_CHANGES) if c.family == family]
     i3 = THRESHOLDS.index(3)
     acc = {w: np.zeros(len(rows)) for w in WAYS[family]}
+    # per row: [matches, correct, covisible-only matches, covisible-only correct, covisible-only MMA@3 sum]
+    counts = {w: np.zeros((len(rows), 5)) for w in ("raw", "own")}
     for j, path in enumerate(images):
         img = limit_side(read_image(path), max_side)
         rng = np.random.default_rng([seed, j])  # the invariance table's draws: the changes in order,
@@ -113,8 +133,18 @@ def evaluate(enhancer, images: list[Path], n_features: int, cache_dir: Path | No
             for way, (d1, d2) in pairs.items():
                 _, idxs = match(d1, d2)
                 acc[way][k] += pair_accuracy(ref["keypoints"], other["keypoints"], idxs, H)[i3]
+            if family == "zoom":
+                every, inside = np.arange(len(ref["keypoints"])), covisible_rows(ref, H, other["image_size"])
+                for way in counts:
+                    n, c = match_counts(*pairs[way], ref["keypoints"], other["keypoints"], H, every)
+                    nc, cc = match_counts(*pairs[way], ref["keypoints"], other["keypoints"], H, inside)
+                    counts[way][k] += (n, c, nc, cc, cc / max(nc, 1))
     key = "zooms" if family == "zoom" else "angles"
-    return {key: [c.value for _, c in rows], **{w: (a / len(images)).tolist() for w, a in acc.items()}}
+    out = {key: [c.value for _, c in rows], **{w: (a / len(images)).tolist() for w, a in acc.items()}}
+    if family == "zoom":
+        names = ("matches", "correct", "covisible matches", "covisible correct", "covisible MMA@3")
+        out["counts"] = {w: {n: (c[:, i] / len(images)).tolist() for i, n in enumerate(names)} for w, c in counts.items()}
+    return out
 
 
 def main() -> int:
@@ -139,6 +169,12 @@ def main() -> int:
               f"{args.family} " + " / ".join(f"{v:g}{unit}" for v in res["zooms" if args.family == "zoom" else "angles"]))
         for way in WAYS[args.family][1:]:
             print(f"  {way:16s} " + " / ".join(f"{e - r:+.4f}" for e, r in zip(res[way], res["raw"])))
+        if "counts" in res:
+            raw, own = res["counts"]["raw"], res["counts"]["own"]
+            print("  a pair, raw -> as run: " + " / ".join(
+                f"matches {raw['matches'][i]:.0f} -> {own['matches'][i]:.0f}, correct {raw['correct'][i]:.0f} -> "
+                f"{own['correct'][i]:.0f}, covisible rows only MMA@3 {own['covisible MMA@3'][i] - raw['covisible MMA@3'][i]:+.4f}"
+                for i in range(len(raw["matches"]))))
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=1))
     return 0

@@ -75,6 +75,14 @@ def test_zoom_oracle_changes_nothing_for_the_identity_and_maps_the_frame_back(ph
             assert res[way] == pytest.approx(res["own"]), (family, way)
         if preset == "orb":
             assert res["own"] == pytest.approx(res["raw"])
+        if family == "zoom":
+            counts = res["counts"]
+    for way in ("raw", "own"):
+        c = counts[way]
+        assert all(0 < cc <= nc <= n and k <= n for n, k, nc, cc in
+                   zip(c["matches"], c["correct"], c["covisible matches"], c["covisible correct"]))
+    if preset == "orb":  # the identity's bits are the raw ones: the same matches
+        assert counts["own"] == counts["raw"]
 
 
 def test_covisible_context_re_enhances_exactly_the_rows_the_zoomed_view_sees(photo_dir):
