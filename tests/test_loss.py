@@ -121,3 +121,32 @@ def test_unmatched_rows_are_found_and_pushed_away_without_collapse():
     near = unmatched_nce(a_near, b, lab, binary=True, temperature=0.05, margin=0.3)
     collapsed = unmatched_nce(torch.ones(3, 256), torch.ones(2, 256), lab, binary=True, temperature=0.05, margin=0.3)
     assert far.shape == (1,) and 0 <= far.item() < 0.1 < near.item() <= collapsed.item()
+
+
+def test_relative_unmatched_term_only_counts_what_the_enhancement_adds():
+    from descpp.train.loss import unmatched_excess
+
+    warped = torch.tensor([[10.0, 10.0], [100.0, 100.0], [50.0, 52.0]])
+    cands = torch.tensor([[10.0, 11.0], [58.0, 52.0]])
+    lab = make_labels(warped, torch.ones(3, dtype=torch.bool), cands)
+    torch.manual_seed(0)
+    raw_a, raw_b = torch.randn(3, 256).sign(), torch.randn(2, 256).sign()
+    same = unmatched_excess(raw_a, raw_b, raw_a, raw_b, lab, binary=True, temperature=0.05)
+    assert same.shape == (1,) and same.item() == 0.0  # an unchanged descriptor adds nothing
+    enh = raw_a.clone().requires_grad_(True)
+    near = raw_a.clone()
+    near[1] = raw_b[0]  # the unmatched keypoint moves onto a candidate: a wrong mutual match of its own
+    near.requires_grad_(True)
+    raw_a_leaf = raw_a.clone().requires_grad_(True)
+    excess = unmatched_excess(near, raw_b, raw_a_leaf, raw_b, lab, binary=True, temperature=0.05)
+    assert excess.item() > 1.0
+    excess.sum().backward()
+    assert raw_a_leaf.grad is None  # raw is the reference, never trained
+    assert near.grad[1].abs().sum() > 0 and near.grad[[0, 2]].abs().sum() == 0
+    # Moving the row further from the other view than raw is is not rewarded: the hinge stays at zero.
+    away = unmatched_excess(-(raw_b[0] + raw_b[1]).sign().expand(3, -1), raw_b, raw_a, raw_b, lab, binary=True, temperature=0.05)
+    assert away.item() == 0.0
+    # No unmatched keypoints, or an empty other view: no rows.
+    all_matched = make_labels(torch.tensor([[10.0, 10.0]]), torch.ones(1, dtype=torch.bool), cands)
+    assert unmatched_excess(enh[:1], raw_b, raw_a[:1], raw_b, all_matched, True, 0.05).shape == (0,)
+    assert unmatched_excess(enh, raw_b[:0], raw_a, raw_b[:0], lab, True, 0.05).shape == (0,)

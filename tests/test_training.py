@@ -161,13 +161,16 @@ def test_every_training_option_has_help_with_its_default(capsys):
     assert "peak learning rate (AdamW) [0.001]" in text and "--no-order-jitter each view's rows" in text
 
 
-@pytest.mark.parametrize("options", [dict(binary_loss="tanh"), dict(nce_weight=0.5, nce_temperature=0.1)])
+@pytest.mark.parametrize("options", [dict(binary_loss="tanh"), dict(nce_weight=0.5, nce_temperature=0.1),
+                                     dict(unmatched_weight=0.5, unmatched_relative=True)])
 def test_loss_variants_train(photo_dir, tmp_path, options):
     tr = Trainer(_cfg(photo_dir, tmp_path, pairs_per_epoch=2, epochs=30, warmup_steps=1, lr=3e-3, **options))
     records = [tr.train_step() for _ in range(10)]
     assert all(np.isfinite(r["loss"]) for r in records)
     if options.get("binary_loss") == "tanh":  # the step-0 tanh output already carries a gradient signal
         assert records[-1]["ap"] != records[0]["ap"]
+    elif options.get("unmatched_relative"):  # a hinge against raw: never negative, and some rows cross it
+        assert all(r["unmatched"] >= 0 for r in records) and any(r["unmatched"] > 0 for r in records)
     else:
         assert records[0]["nce"] > 0
     assert np.mean([r["loss"] for r in records[-3:]]) < np.mean([r["loss"] for r in records[:3]])

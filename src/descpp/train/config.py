@@ -45,6 +45,9 @@ class TrainConfig:
     unmatched_weight: float = _option(0.0, "weight of the term for keypoints without a correspondence")
     unmatched_margin: float = _option(0.3, "similarity (a.b / D for ORB, cosine for float) unmatched "
                                            "keypoints must stay below")
+    unmatched_relative: bool = _option(False, "the unmatched term as a hinge against raw: no such keypoint's soft "
+                                              "maximum similarity to the other view above the raw descriptor's "
+                                              "(instead of below --unmatched-margin)")
     bf16: bool | str = _option("auto", 'bf16 autocast: true, false or "auto" (on CUDA, and on CPUs that '
                                        'multiply bf16 natively: AMX / AVX512-BF16; elsewhere it is emulated, slower)')
     resample: bool = _option(False, "new random views every epoch (re-extracts features)")

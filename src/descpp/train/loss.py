@@ -164,6 +164,26 @@ def unmatched_nce(desc_a: torch.Tensor, desc_b: torch.Tensor, labels: Labels, bi
     return logits.logsumexp(1) - margin / temperature
 
 
+def unmatched_excess(desc_a: torch.Tensor, desc_b: torch.Tensor, raw_a: torch.Tensor, raw_b: torch.Tensor,
+                     labels: Labels, binary: bool, temperature: float) -> torch.Tensor:
+    """Per-row hinge of the keypoints without a correspondence against the raw descriptors: (U,).
+
+    With ``m(a, B) = temperature * logsumexp(a.B / temperature)`` the soft maximum similarity of a
+    row to the other view, ``relu(m(enhanced) - m(raw)) / temperature``: zero while the enhancement
+    leaves such a keypoint no closer to the other view than the raw descriptor is, so it adds no
+    wrong mutual match of its own (the zoom oracle: extra wrong matches of keypoints without a
+    counterpart are the whole 1.4x zoom loss). Unlike :func:`unmatched_nce` it asks nothing where
+    raw already keeps the row apart, and its reference moves with each row. ``raw_a`` / ``raw_b``
+    are (N, D) / (M, D) raw descriptors in the rows of ``desc_a`` / ``desc_b`` (no gradient).
+    """
+    if labels.unmatched is None or len(labels.unmatched) == 0 or len(desc_b) == 0:
+        return desc_a.new_zeros(0)
+    enh = similarity(desc_a[labels.unmatched], desc_b, binary).div(temperature).logsumexp(1)
+    with torch.no_grad():
+        raw = similarity(raw_a[labels.unmatched], raw_b, binary).div(temperature).logsumexp(1)
+    return torch.relu(enh - raw)
+
+
 def booster_terms(ap_enh: torch.Tensor, ap_orig: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Per-anchor ``1 - AP_enh`` and ``relu(AP_orig / AP_enh - 1)`` (the latter without gradient
     through AP_orig)."""
