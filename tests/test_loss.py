@@ -150,3 +150,35 @@ def test_relative_unmatched_term_only_counts_what_the_enhancement_adds():
     all_matched = make_labels(torch.tensor([[10.0, 10.0]]), torch.ones(1, dtype=torch.bool), cands)
     assert unmatched_excess(enh[:1], raw_b, raw_a[:1], raw_b, all_matched, True, 0.05).shape == (0,)
     assert unmatched_excess(enh, raw_b[:0], raw_a, raw_b[:0], lab, True, 0.05).shape == (0,)
+
+
+def test_mutual_unmatched_term_counts_the_wrong_mutual_matches_the_enhancement_adds():
+    from descpp.train.loss import unmatched_mutual
+
+    warped = torch.tensor([[10.0, 10.0], [100.0, 100.0], [50.0, 52.0]])
+    far = torch.stack([torch.arange(30.0) * 20 + 300, torch.full((30,), 300.0)], 1)  # no anchor near them
+    cands = torch.cat([torch.tensor([[10.0, 11.0], [58.0, 52.0]]), far])
+    lab = make_labels(warped, torch.ones(3, dtype=torch.bool), cands)
+    torch.manual_seed(0)
+    raw_a, raw_b = torch.randn(3, 256).sign(), torch.randn(32, 256).sign()
+    assert unmatched_mutual(raw_a, raw_b, raw_a, raw_b, lab, True, 0.05).tolist() == [0.0]
+    # The unmatched row 1 becomes candidate 0's copy: each is the other's nearest neighbour, a sure
+    # mutual match, where raw had a chance near 1 / (number of candidates).
+    near = raw_a.clone()
+    near[1] = raw_b[0]
+    near.requires_grad_(True)
+    raw_leaf = raw_a.clone().requires_grad_(True)
+    chance = unmatched_mutual(near, raw_b, raw_leaf, raw_b, lab, True, 0.05)
+
+    def by_hand(a, b):  # sum over j of P(j is row 1's nearest) * P(row 1 is j's nearest), at T = 0.05
+        s = a @ b.T / 256 / 0.05
+        return float((s.softmax(1)[1] * s.softmax(0)[1]).sum())
+    assert by_hand(near.detach(), raw_b) > 0.95  # a sure mutual match
+    assert chance.shape == (1,) and abs(chance.item() - (by_hand(near.detach(), raw_b) - by_hand(raw_a, raw_b))) < 1e-5
+    chance.sum().backward()
+    assert raw_leaf.grad is None and near.grad[1].abs().sum() > 0
+    # The other rows reach the term only through the columns' softmax (they compete for candidate 0).
+    assert near.grad[0].abs().sum() > 0
+    all_matched = make_labels(torch.tensor([[10.0, 10.0]]), torch.ones(1, dtype=torch.bool), cands)
+    assert unmatched_mutual(raw_a[:1], raw_b, raw_a[:1], raw_b, all_matched, True, 0.05).shape == (0,)
+    assert unmatched_mutual(raw_a, raw_b[:0], raw_a, raw_b[:0], lab, True, 0.05).shape == (0,)

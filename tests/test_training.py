@@ -162,14 +162,15 @@ def test_every_training_option_has_help_with_its_default(capsys):
 
 
 @pytest.mark.parametrize("options", [dict(binary_loss="tanh"), dict(nce_weight=0.5, nce_temperature=0.1),
-                                     dict(unmatched_weight=0.5, unmatched_relative=True)])
+                                     dict(unmatched_weight=0.5, unmatched_term="excess"),
+                                     dict(unmatched_weight=2.0, unmatched_term="mutual")])
 def test_loss_variants_train(photo_dir, tmp_path, options):
     tr = Trainer(_cfg(photo_dir, tmp_path, pairs_per_epoch=2, epochs=30, warmup_steps=1, lr=3e-3, **options))
     records = [tr.train_step() for _ in range(10)]
     assert all(np.isfinite(r["loss"]) for r in records)
     if options.get("binary_loss") == "tanh":  # the step-0 tanh output already carries a gradient signal
         assert records[-1]["ap"] != records[0]["ap"]
-    elif options.get("unmatched_relative"):  # a hinge against raw: never negative, and some rows cross it
+    elif "unmatched_term" in options:  # a hinge against raw: never negative, and some rows cross it
         assert all(r["unmatched"] >= 0 for r in records) and any(r["unmatched"] > 0 for r in records)
     else:
         assert records[0]["nce"] > 0
@@ -197,6 +198,8 @@ def test_yaml_config_and_unknown_options(tmp_path):
         TrainConfig.make(identity_fraction=1.5)
     with pytest.raises(ValueError, match="nce_temperature"):
         TrainConfig.make(nce_temperature=0)
+    with pytest.raises(ValueError, match="unmatched_term must be one of margin, excess, mutual"):
+        TrainConfig.make(unmatched_term="relative")
     with pytest.raises(ValueError, match="loss_bins"):
         TrainConfig.make(loss_bins=0)
     with pytest.raises(ValueError, match="grad_clip"):

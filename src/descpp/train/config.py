@@ -11,6 +11,9 @@ def _option(default, help: str):
     return dataclasses.field(default=default, metadata={"help": help})
 
 
+UNMATCHED_TERMS = ("margin", "excess", "mutual")
+
+
 @dataclass
 class TrainConfig:
     preset: str = _option("orb", "network preset: orb or sift")
@@ -45,9 +48,10 @@ class TrainConfig:
     unmatched_weight: float = _option(0.0, "weight of the term for keypoints without a correspondence")
     unmatched_margin: float = _option(0.3, "similarity (a.b / D for ORB, cosine for float) unmatched "
                                            "keypoints must stay below")
-    unmatched_relative: bool = _option(False, "the unmatched term as a hinge against raw: no such keypoint's soft "
-                                              "maximum similarity to the other view above the raw descriptor's "
-                                              "(instead of below --unmatched-margin)")
+    unmatched_term: str = _option("margin", "the term for keypoints without a correspondence: margin (their "
+                                            "similarity to the other view below --unmatched-margin), excess (their "
+                                            "soft maximum similarity to it no higher than raw's) or mutual (their "
+                                            "soft chance of a mutual nearest-neighbour match no higher than raw's)")
     bf16: bool | str = _option("auto", 'bf16 autocast: true, false or "auto" (on CUDA, and on CPUs that '
                                        'multiply bf16 natively: AMX / AVX512-BF16; elsewhere it is emulated, slower)')
     resample: bool = _option(False, "new random views every epoch (re-extracts features)")
@@ -103,6 +107,8 @@ class TrainConfig:
             raise ValueError(f"loss_bins must be >= 1, got {self.loss_bins}")
         if self.binary_loss not in ("ste", "tanh"):
             raise ValueError(f"binary_loss must be 'ste' or 'tanh', got {self.binary_loss!r}")
+        if self.unmatched_term not in UNMATCHED_TERMS:
+            raise ValueError(f"unmatched_term must be one of {', '.join(UNMATCHED_TERMS)}; got {self.unmatched_term!r}")
         if float(self.nce_temperature) <= 0:
             raise ValueError(f"nce_temperature must be > 0, got {self.nce_temperature}")
         if self.bf16 not in (True, False, "auto"):

@@ -184,6 +184,31 @@ def unmatched_excess(desc_a: torch.Tensor, desc_b: torch.Tensor, raw_a: torch.Te
     return torch.relu(enh - raw)
 
 
+def unmatched_mutual(desc_a: torch.Tensor, desc_b: torch.Tensor, raw_a: torch.Tensor, raw_b: torch.Tensor,
+                     labels: Labels, binary: bool, temperature: float) -> torch.Tensor:
+    """Per-row hinge of the keypoints without a correspondence on their soft chance of a mutual match: (U,).
+
+    With ``P = softmax_rows(S / T) * softmax_columns(S / T)`` for the (N, M) similarities ``S`` of the
+    two views (a soft version of "j is i's nearest neighbour and i is j's"), a row's chance of a mutual
+    nearest-neighbour match is ``sum_j P_ij``; the term is ``relu(chance(enhanced) - chance(raw))``.
+    Such a keypoint's every mutual match is wrong, and mutual matches are what evaluation counts: the
+    zoom rows' extra wrong matches come from rows of both views that had none in raw, not from a
+    higher similarity of their own (:func:`unmatched_excess` lowers that below raw and leaves them).
+    ``raw_a`` / ``raw_b`` are (N, D) / (M, D) raw descriptors in the rows of ``desc_a`` / ``desc_b``
+    (no gradient).
+    """
+    if labels.unmatched is None or len(labels.unmatched) == 0 or len(desc_b) == 0:
+        return desc_a.new_zeros(0)
+
+    def chance(a, b):
+        logits = similarity(a, b, binary) / temperature
+        return (logits.softmax(1) * logits.softmax(0))[labels.unmatched].sum(1)
+
+    with torch.no_grad():
+        raw = chance(raw_a, raw_b)
+    return torch.relu(chance(desc_a, desc_b) - raw)
+
+
 def booster_terms(ap_enh: torch.Tensor, ap_orig: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Per-anchor ``1 - AP_enh`` and ``relu(AP_orig / AP_enh - 1)`` (the latter without gradient
     through AP_orig)."""

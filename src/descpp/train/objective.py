@@ -11,7 +11,7 @@ import torch
 from ..inputs import jitter_geometry, jitter_scale, jitter_zoom, jittered_zorder, prepare_inputs, reorder_rows, roll_geometry
 from ..model.descpp import straight_through_sign
 from ..roll_ensemble import with_roll_ensemble
-from .loss import booster_terms, make_labels, pair_ap, pair_nce, unmatched_excess, unmatched_nce
+from .loss import booster_terms, make_labels, pair_ap, pair_nce, unmatched_excess, unmatched_mutual, unmatched_nce
 
 # Per-anchor sums a pair reports (divide by the anchor count for means): AP of the enhanced
 # descriptors as trained, of the raw ones, booster term, softmax term, AP of the binarised output.
@@ -84,8 +84,11 @@ def pair_objective(model, views, cfg, device, timings: dict | None = None) -> tu
     for (x, y, ox, oy), lab in (((ea, eb, da, db), lab_ab), ((eb, ea, db, da), lab_ba)):
         lab = lab.to(device)
         if cfg.unmatched_weight:
-            un = (unmatched_excess(x, y, ox, oy, lab, binary, cfg.nce_temperature) if cfg.unmatched_relative
-                  else unmatched_nce(x, y, lab, binary, cfg.nce_temperature, cfg.unmatched_margin)).sum()
+            if cfg.unmatched_term == "margin":
+                un = unmatched_nce(x, y, lab, binary, cfg.nce_temperature, cfg.unmatched_margin).sum()
+            else:
+                term = unmatched_excess if cfg.unmatched_term == "excess" else unmatched_mutual
+                un = term(x, y, ox, oy, lab, binary, cfg.nce_temperature).sum()
             loss = loss + cfg.unmatched_weight * un
             stats["unmatched"] += float(un.detach())
         if len(lab.anchors) == 0:
