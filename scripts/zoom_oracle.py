@@ -18,7 +18,9 @@ neighbour) against the enhanced photo:
 
 Zoom rows also count, per pair, the mutual matches and the correct ones (within 3 px) of ``raw`` and
 ``own``, and their MMA@3 with only the photo's covisible keypoints matched (``counts``): what the
-keypoints without a counterpart add to the matches.
+keypoints without a counterpart add to the matches; and the mutual matches of the photo's keypoints
+outside the zoomed view, with how many of them pair it with a zoomed-view keypoint that raw matched to
+nothing (``outside matches``, ``outside, new in the view``): where those wrong matches come from.
 
 The oracles need the ground truth: a diagnosis, not a method. What ``reference frame`` wins back is
 what the network loses by reading the changed view's frame.
@@ -85,6 +87,16 @@ def match_counts(d1, d2, kp1, kp2, H: np.ndarray, rows: np.ndarray) -> tuple[int
     return len(idxs), int((err <= 3).sum())
 
 
+def outside_matches(d1, d2, outside: np.ndarray, raw_matched: np.ndarray) -> tuple[int, int]:
+    """Mutual matches of ``d1`` against ``d2`` whose ``d1`` row is in ``outside``, and how many of them
+    take a ``d2`` row outside ``raw_matched`` (the ``d2`` rows raw's mutual matches use)."""
+    _, idxs = match(np.asarray(d1), np.asarray(d2))
+    if len(idxs) == 0:
+        return 0, 0
+    out = idxs[np.isin(idxs[:, 0], outside)]
+    return len(out), int((~np.isin(out[:, 1], raw_matched)).sum())
+
+
 def in_reference_order(enhancer, feats: dict, H: np.ndarray) -> np.ndarray:
     """Enhanced descriptors of ``feats`` (caller's row order, the caller's format) computed with the
     network's rows in the Z-order of the keypoints mapped back by H^-1; every input as detected."""
@@ -106,8 +118,9 @@ def evaluate(enhancer, images: list[Path], n_features: int, cache_dir: Path | No
     rows = [(r, c) for r, c in enumerate(DEFAULT_CHANGES) if c.family == family]
     i3 = THRESHOLDS.index(3)
     acc = {w: np.zeros(len(rows)) for w in WAYS[family]}
-    # per row: [matches, correct, covisible-only matches, covisible-only correct, covisible-only MMA@3 sum]
-    counts = {w: np.zeros((len(rows), 5)) for w in ("raw", "own")}
+    # per row: [matches, correct, covisible-only matches, covisible-only correct, covisible-only MMA@3 sum,
+    # matches of the rows outside the view, those of them with a zoomed-view row raw left unmatched]
+    counts = {w: np.zeros((len(rows), 7)) for w in ("raw", "own")}
     for j, path in enumerate(images):
         img = limit_side(read_image(path), max_side)
         rng = np.random.default_rng([seed, j])  # the invariance table's draws: the changes in order,
@@ -135,14 +148,17 @@ def evaluate(enhancer, images: list[Path], n_features: int, cache_dir: Path | No
                 acc[way][k] += pair_accuracy(ref["keypoints"], other["keypoints"], idxs, H)[i3]
             if family == "zoom":
                 every, inside = np.arange(len(ref["keypoints"])), covisible_rows(ref, H, other["image_size"])
+                outside = np.setdiff1d(every, inside)
+                raw_matched = match(*pairs["raw"])[1].reshape(-1, 2)[:, 1]
                 for way in counts:
                     n, c = match_counts(*pairs[way], ref["keypoints"], other["keypoints"], H, every)
                     nc, cc = match_counts(*pairs[way], ref["keypoints"], other["keypoints"], H, inside)
-                    counts[way][k] += (n, c, nc, cc, cc / max(nc, 1))
+                    counts[way][k] += (n, c, nc, cc, cc / max(nc, 1), *outside_matches(*pairs[way], outside, raw_matched))
     key = "zooms" if family == "zoom" else "angles"
     out = {key: [c.value for _, c in rows], **{w: (a / len(images)).tolist() for w, a in acc.items()}}
     if family == "zoom":
-        names = ("matches", "correct", "covisible matches", "covisible correct", "covisible MMA@3")
+        names = ("matches", "correct", "covisible matches", "covisible correct", "covisible MMA@3", "outside matches",
+                 "outside, new in the view")
         out["counts"] = {w: {n: (c[:, i] / len(images)).tolist() for i, n in enumerate(names)} for w, c in counts.items()}
     return out
 
@@ -174,6 +190,9 @@ def main() -> int:
             print("  a pair, raw -> as run: " + " / ".join(
                 f"matches {raw['matches'][i]:.0f} -> {own['matches'][i]:.0f}, correct {raw['correct'][i]:.0f} -> "
                 f"{own['correct'][i]:.0f}, covisible rows only MMA@3 {own['covisible MMA@3'][i] - raw['covisible MMA@3'][i]:+.4f}"
+                for i in range(len(raw["matches"]))))
+            print("  outside the view: matches raw -> as run, of them with a row raw left unmatched: " + " / ".join(
+                f"{raw['outside matches'][i]:.0f} -> {own['outside matches'][i]:.0f} ({own['outside, new in the view'][i]:.0f})"
                 for i in range(len(raw["matches"]))))
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=1))
