@@ -78,21 +78,26 @@ def covisible_rows(ref: dict, H: np.ndarray, size) -> np.ndarray:
     return np.flatnonzero((p[:, 0] >= 0) & (p[:, 0] < w) & (p[:, 1] >= 0) & (p[:, 1] < h))
 
 
-def match_counts(d1, d2, kp1, kp2, H: np.ndarray, rows: np.ndarray) -> tuple[int, int]:
-    """Mutual matches of ``d1[rows]`` against ``d2`` and how many lie within 3 px of the truth."""
-    _, idxs = match(np.asarray(d1)[rows], np.asarray(d2))
+def correct_counts(idxs: np.ndarray, kp1, kp2, H: np.ndarray) -> tuple[int, int]:
+    """How many (K, 2) matches ``idxs`` of ``kp1`` rows to ``kp2`` rows there are, and how many lie within
+    3 px of the truth H."""
     if len(idxs) == 0:
         return 0, 0
-    err = np.linalg.norm(warp_points(H, kp1[rows][idxs[:, 0]]) - kp2[idxs[:, 1]], axis=1)
+    err = np.linalg.norm(warp_points(H, kp1[idxs[:, 0]]) - kp2[idxs[:, 1]], axis=1)
     return len(idxs), int((err <= 3).sum())
 
 
-def outside_matches(d1, d2, outside: np.ndarray, raw_matched: np.ndarray) -> tuple[int, int]:
-    """Mutual matches of ``d1`` against ``d2`` whose ``d1`` row is in ``outside``, and how many of them
-    take a ``d2`` row outside ``raw_matched`` (the ``d2`` rows raw's mutual matches use)."""
-    _, idxs = match(np.asarray(d1), np.asarray(d2))
-    if len(idxs) == 0:
-        return 0, 0
+def covisible_counts(d1, d2, kp1, kp2, H: np.ndarray, rows: np.ndarray) -> tuple[int, int]:
+    """Mutual matches of ``d1[rows]`` alone against ``d2`` (the other rows take no part) and how many are
+    correct."""
+    _, idxs = match(np.asarray(d1)[rows], np.asarray(d2))
+    idxs = idxs.reshape(-1, 2)
+    return correct_counts(np.stack([rows[idxs[:, 0]], idxs[:, 1]], 1), kp1, kp2, H)
+
+
+def outside_matches(idxs: np.ndarray, outside: np.ndarray, raw_matched: np.ndarray) -> tuple[int, int]:
+    """Of the (K, 2) mutual matches ``idxs``, those whose first row is in ``outside``, and how many of
+    them take a second row outside ``raw_matched`` (the rows raw's mutual matches use)."""
     out = idxs[np.isin(idxs[:, 0], outside)]
     return len(out), int((~np.isin(out[:, 1], raw_matched)).sum())
 
@@ -143,17 +148,18 @@ def evaluate(enhancer, images: list[Path], n_features: int, cache_dir: Path | No
                 pairs["covisible + frame"] = (e_cov, pairs["reference frame"][1])
             else:
                 pairs["reference order"] = (e_ref, in_reference_order(enhancer, other, H))
+            full = {}
             for way, (d1, d2) in pairs.items():
-                _, idxs = match(d1, d2)
-                acc[way][k] += pair_accuracy(ref["keypoints"], other["keypoints"], idxs, H)[i3]
+                full[way] = match(d1, d2)[1].reshape(-1, 2)
+                acc[way][k] += pair_accuracy(ref["keypoints"], other["keypoints"], full[way], H)[i3]
             if family == "zoom":
-                every, inside = np.arange(len(ref["keypoints"])), covisible_rows(ref, H, other["image_size"])
-                outside = np.setdiff1d(every, inside)
-                raw_matched = match(*pairs["raw"])[1].reshape(-1, 2)[:, 1]
+                inside = covisible_rows(ref, H, other["image_size"])
+                outside = np.setdiff1d(np.arange(len(ref["keypoints"])), inside)
+                kps = ref["keypoints"], other["keypoints"], H
                 for way in counts:
-                    n, c = match_counts(*pairs[way], ref["keypoints"], other["keypoints"], H, every)
-                    nc, cc = match_counts(*pairs[way], ref["keypoints"], other["keypoints"], H, inside)
-                    counts[way][k] += (n, c, nc, cc, cc / max(nc, 1), *outside_matches(*pairs[way], outside, raw_matched))
+                    n_cov, c_cov = covisible_counts(*pairs[way], *kps, inside)
+                    counts[way][k] += (*correct_counts(full[way], *kps), n_cov, c_cov, c_cov / max(n_cov, 1),
+                                       *outside_matches(full[way], outside, full["raw"][:, 1]))
     key = "zooms" if family == "zoom" else "angles"
     out = {key: [c.value for _, c in rows], **{w: (a / len(images)).tolist() for w, a in acc.items()}}
     if family == "zoom":

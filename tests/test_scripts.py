@@ -90,9 +90,9 @@ def test_zoom_oracle_changes_nothing_for_the_identity_and_maps_the_frame_back(ph
 
 def test_outside_matches_counts_the_rows_outside_and_the_partners_raw_left_unmatched():
     oracle = _load("zoom_oracle")
-    d = np.eye(4, dtype=np.float32)  # each row its own mutual match: 0-0, 1-1, 2-2, 3-3
-    assert oracle.outside_matches(d, d, np.array([2, 3]), raw_matched=np.array([0, 1, 2])) == (2, 1)
-    assert oracle.outside_matches(d, d[:0], np.array([2, 3]), raw_matched=np.array([0])) == (0, 0)
+    idxs = np.stack([np.arange(4)] * 2, 1)  # each row its own mutual match: 0-0, 1-1, 2-2, 3-3
+    assert oracle.outside_matches(idxs, np.array([2, 3]), raw_matched=np.array([0, 1, 2])) == (2, 1)
+    assert oracle.outside_matches(idxs[:0], np.array([2, 3]), raw_matched=np.array([0])) == (0, 0)
 
 
 def test_covisible_context_re_enhances_exactly_the_rows_the_zoomed_view_sees(photo_dir):

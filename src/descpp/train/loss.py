@@ -170,10 +170,11 @@ def unmatched_excess(desc_a: torch.Tensor, desc_b: torch.Tensor, raw_a: torch.Te
 
     With ``m(a, B) = temperature * logsumexp(a.B / temperature)`` the soft maximum similarity of a
     row to the other view, ``relu(m(enhanced) - m(raw)) / temperature``: zero while the enhancement
-    leaves such a keypoint no closer to the other view than the raw descriptor is, so it adds no
-    wrong mutual match of its own (the zoom oracle: extra wrong matches of keypoints without a
-    counterpart are the whole 1.4x zoom loss). Unlike :func:`unmatched_nce` it asks nothing where
-    raw already keeps the row apart, and its reference moves with each row. ``raw_a`` / ``raw_b``
+    leaves such a keypoint no closer to the other view than the raw descriptor is. Unlike
+    :func:`unmatched_nce` it asks nothing where raw already keeps the row apart, and its reference
+    moves with each row. Being no closer on average does not stop a row taking a mutual match: at
+    weight 1.0 it halved itself while those matches stayed (model card, segment 12);
+    :func:`unmatched_mutual` hinges the matches themselves. ``raw_a`` / ``raw_b``
     are (N, D) / (M, D) raw descriptors in the rows of ``desc_a`` / ``desc_b`` (no gradient).
     """
     if labels.unmatched is None or len(labels.unmatched) == 0 or len(desc_b) == 0:
