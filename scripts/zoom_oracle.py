@@ -80,11 +80,8 @@ def covisible_rows(ref: dict, H: np.ndarray, size) -> np.ndarray:
 
 def correct_counts(idxs: np.ndarray, kp1, kp2, H: np.ndarray) -> tuple[int, int]:
     """How many (K, 2) matches ``idxs`` of ``kp1`` rows to ``kp2`` rows there are, and how many lie within
-    3 px of the truth H."""
-    if len(idxs) == 0:
-        return 0, 0
-    err = np.linalg.norm(warp_points(H, kp1[idxs[:, 0]]) - kp2[idxs[:, 1]], axis=1)
-    return len(idxs), int((err <= 3).sum())
+    3 px of the truth H (:func:`pair_accuracy`'s fraction, as a count)."""
+    return len(idxs), int(round(pair_accuracy(kp1, kp2, idxs, H, thresholds=(3,))[0] * len(idxs)))
 
 
 def covisible_counts(d1, d2, kp1, kp2, H: np.ndarray, rows: np.ndarray) -> tuple[int, int]:
