@@ -55,7 +55,7 @@ def select(run: str | Path, cfg: TrainConfig, files: list[Path] | None = None, e
         key = (_digest(path), str(cfg.val))
         if key not in known:
             enhancer = Enhancer(cfg.preset, weights=str(path), dtype="auto")
-            record = {"digest": key[0], "val": key[1], **validate_enhancer(enhancer, cfg, work)}
+            record = {"digest": key[0], "val": key[1], **validate_enhancer(enhancer, cfg, work, progress)}
             with open(store, "a") as f:
                 f.write(json.dumps(record) + "\n")
             known[key] = record

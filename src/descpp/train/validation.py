@@ -26,8 +26,11 @@ def validate(model, cfg, out: Path, device) -> dict:
     return validate_enhancer(Enhancer.from_model(model, device, dtype="auto"), cfg, out)
 
 
-def validate_enhancer(enhancer, cfg, out: Path) -> dict:
+def validate_enhancer(enhancer, cfg, out: Path, progress: bool = False) -> dict:
     """MMA, relative gains and the invariance table of ``enhancer`` on ``cfg.val``'s photos.
+
+    ``progress`` shows a bar per part (the benchmark's methods, the invariance photos): a full
+    validation of one file takes tens of minutes on two CPU cores.
 
     The benchmark is written once to ``out/val_hpatches`` and raw features are cached under
     ``out/val_cache``. Returns ``val_mma{3,5}_{overall,illumination,viewpoint}_{raw,enh}``,
@@ -51,7 +54,8 @@ def validate_enhancer(enhancer, cfg, out: Path) -> dict:
     ext = {"orb": "orb", "sift": "sift"}[cfg.preset]
     n = VAL_FEATURES[ext]
     methods = [Method(ext, ext, n_features=n), Method(f"{ext}+descpp", ext, enhancer=enhancer, n_features=n)]
-    res = evaluate(root, methods, cache_dir=out / "val_cache", progress=False, max_sequences=cfg.val_sequences)
+    res = evaluate(root, methods, cache_dir=out / "val_cache", progress=progress,
+                   max_sequences=cfg.val_sequences)
     raw, new = res["methods"][ext]["mma"], res["methods"][f"{ext}+descpp"]["mma"]
     record = {}
     for t in (3, 5):
@@ -64,7 +68,8 @@ def validate_enhancer(enhancer, cfg, out: Path) -> dict:
     if cfg.val_invariance:
         from ..eval.invariance import evaluate_invariance, worst_delta
 
-        inv = evaluate_invariance(cfg.val, methods, seed=cfg.seed, cache_dir=out / "val_cache", progress=False)
+        inv = evaluate_invariance(cfg.val, methods, seed=cfg.seed, cache_dir=out / "val_cache",
+                                  progress=progress)
         record["val_inv_labels"] = [r["label"] for r in inv["rows"]]
         record["val_inv_delta3"] = inv["methods"][f"{ext}+descpp"]["delta3"]
         record["val_inv_worst3"] = worst_delta(inv, f"{ext}+descpp")
