@@ -257,6 +257,8 @@ def test_selection_rule():
     assert not improves(base, 0.56)                                    # an earlier kept step was better
     assert not eligible({**base, "val_rg5_viewpoint": -0.1})           # loses on one half
     assert not eligible({**base, "val_inv_worst3": -0.02})             # loses on an invariance row
+    assert not eligible({**base, "val_inv_images_worst3": -0.02})      # ... of the second folder's table
+    assert eligible({**base, "val_inv_images_worst3": -0.005})
     assert not improves({**base, "val_mma5_overall_enh": 0.5}, None)   # ties the identity: not shipped
     assert eligible({k: v for k, v in base.items() if k != "val_inv_worst3"})
 

@@ -127,15 +127,22 @@ def test_selection_never_ships_what_does_not_beat_the_identity(photo_dir, tmp_pa
             p.add_(0.2 * torch.randn_like(p))
     save_weights(noisy, run / "snapshots" / "step_000020.safetensors")
     (run / "selected.safetensors").write_bytes(b"stale")
-    cfg = TrainConfig.make(preset="orb", val=str(photo_dir), seed=0)
+    textures = tmp_path / "textures"  # the second invariance folder: two of the photos
+    textures.mkdir()
+    for p in sorted(photo_dir.glob("*.png"))[:2]:
+        (textures / p.name).write_bytes(p.read_bytes())
+    cfg = TrainConfig.make(preset="orb", val=str(photo_dir), seed=0, val_invariance_images=str(textures))
     result = select(run, cfg, progress=False)
     assert [r["step"] for r in result["records"]] == [10, 20]
     first, second = result["records"]
     assert first["val_mma5_overall_enh"] == first["val_mma5_overall_raw"]
     assert all(d == 0.0 for d in first["val_inv_delta3"]) and len(first["val_inv_delta3"]) == 12
+    assert all(d == 0.0 for d in first["val_inv_images_delta3"]) and len(first["val_inv_images_delta3"]) == 12
     assert second["val_inv_worst3"] < -0.01 and not second["val_eligible"]  # random weights break matching
+    assert second["val_inv_images_worst3"] < -0.01 and second["val_invariance_images"] == str(textures)
     assert result["selected"] is None and not (run / "selected.safetensors").exists()
     assert "identity (raw)" in table(result) and "step_000020" in table(result)
+    assert "second folder" in table(result)
     lines = (run / "selection" / "results.jsonl").read_text().splitlines()
     select(run, cfg, progress=False)  # a second call reads the stored results
     assert (run / "selection" / "results.jsonl").read_text().splitlines() == lines
@@ -147,6 +154,20 @@ def test_boolean_options_can_be_switched_off_from_the_command_line(tmp_path):
     args = build_parser().parse_args(["train", "--data", "homography:x", "--no-val-invariance", "--resample"])
     assert args.val_invariance is False and args.resample is True
     assert build_parser().parse_args(["train", "--data", "x"]).val_invariance is None  # the YAML's value stands
+
+
+def test_select_takes_a_second_invariance_folder(monkeypatch, tmp_path):
+    from descpp.cli import main
+    from descpp.train import selection
+
+    seen = {}
+
+    def fake_select(run, cfg, files, every, progress):
+        seen.update(cfg=cfg, progress=progress)
+        return {"records": [], "selected": None, "identity": 0.5, "select_on": "val_mma5_overall_enh"}
+    monkeypatch.setattr(selection, "select", fake_select)
+    assert main(["select", str(tmp_path), "--val", "photos", "--invariance-images", "textures", "--json"]) == 0
+    assert seen["cfg"].val_invariance_images == "textures" and seen["progress"] is False
 
 
 def test_every_training_option_has_help_with_its_default(capsys):

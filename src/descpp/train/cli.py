@@ -54,6 +54,8 @@ def register_select(sub):
     p.add_argument("--val-warp", choices=("orbit", "corners"), default="orbit")
     p.add_argument("--val-sequences", type=int, default=None)
     p.add_argument("--no-invariance", action="store_true", help="skip the invariance table")
+    p.add_argument("--invariance-images", default=None,
+                   help="a second folder whose invariance table also gates (held-out textures)")
     p.add_argument("--seed", type=int, default=0, help="seed of the validation benchmark")
     p.add_argument("--json", action="store_true", help="print the records as JSON")
     p.set_defaults(func=run_select)
@@ -65,7 +67,8 @@ def run_select(args) -> int:
     from .selection import select, table
 
     cfg = TrainConfig.make(preset=args.preset, val=args.val, seed=args.seed, val_warp=args.val_warp,
-                           val_sequences=args.val_sequences, val_invariance=not args.no_invariance)
+                           val_sequences=args.val_sequences, val_invariance=not args.no_invariance,
+                           val_invariance_images=args.invariance_images)
     files = [Path(w) for w in args.weights] if args.weights else None
     result = select(args.run, cfg, files, args.every, progress=not args.json)
     print(json.dumps(result, indent=2) if args.json else table(result))

@@ -95,6 +95,9 @@ class TrainConfig:
                                               "half viewpoint")
     val_warp: str = _option("orbit", 'viewpoint validation sequences: "orbit" (strong perspective) or "corners"')
     val_invariance: bool = _option(True, "validate on the invariance table too (descpp eval invariance)")
+    val_invariance_images: str | None = _option(None, "a second folder whose invariance table also gates "
+                                                      "(held-out textures: photographs under-state the roll rows "
+                                                      "of textured scenes)")
     tensorboard: bool = _option(False, "also log to TensorBoard (OUT/tb)")
     threads: int | None = _option(None, "torch threads (default: torch's)")
     megadepth_allow_pickle: bool = _option(False, "unpickle the published MegaDepth scene_info files "

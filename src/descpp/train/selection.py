@@ -49,13 +49,14 @@ def select(run: str | Path, cfg: TrainConfig, files: list[Path] | None = None, e
     if store.is_file():
         for line in store.read_text().splitlines():
             r = json.loads(line)
-            known[(r["digest"], r["val"])] = r
+            known[(r["digest"], r["val"], r.get("val_invariance_images"))] = r
     records = []
     for path in tqdm(files, desc="select", disable=not progress):
-        key = (_digest(path), str(cfg.val))
+        key = (_digest(path), str(cfg.val), cfg.val_invariance_images and str(cfg.val_invariance_images))
         if key not in known:
             enhancer = Enhancer(cfg.preset, weights=str(path), dtype="auto")
-            record = {"digest": key[0], "val": key[1], **validate_enhancer(enhancer, cfg, work, progress)}
+            record = {"digest": key[0], "val": key[1], "val_invariance_images": key[2],
+                      **validate_enhancer(enhancer, cfg, work, progress)}
             with open(store, "a") as f:
                 f.write(json.dumps(record) + "\n")
             known[key] = record
@@ -85,10 +86,17 @@ def table(result: dict) -> str:
     lines.append(f"| identity (raw) | {identity_score(first):.3f} | - | - | yes |")
     for r in result["records"]:
         rg = " / ".join(f"{r[f'val_rg5_{s}']:+.1f} %" for s in ("overall", "illumination", "viewpoint"))
-        worst = r.get("val_inv_worst3")
-        label = r["val_inv_labels"][r["val_inv_delta3"].index(worst)] if worst is not None else ""
+        worst = [_worst_row(r, "val_inv"), _worst_row(r, "val_inv_images")]
         mark = " **selected**" if r["file"] == result["selected"] else ""
         lines.append(f"| {Path(r['file']).name}{mark} | {r[SELECT_ON]:.3f} | {rg} | "
-                     + (f"{worst:+.3f} ({label})" if worst is not None else "-")
+                     + ("; second folder ".join(w for w in worst if w) or "-")
                      + f" | {'yes' if r['val_eligible'] else 'no'} |")
     return "\n".join(lines)
+
+
+def _worst_row(record: dict, prefix: str) -> str:
+    """``"-0.012 (rotation 60 deg)"``: the worst row of one invariance table of a record, or ``""``."""
+    worst = record.get(f"{prefix}_worst3")
+    if worst is None:
+        return ""
+    return f"{worst:+.3f} ({record['val_inv_labels'][record[f'{prefix}_delta3'].index(worst)]})"

@@ -3,9 +3,10 @@
 A validation has two parts, both on held-out photographs (``cfg.val``): synthetic HPatches
 sequences (one illumination and one viewpoint sequence per photo; the viewpoint half by a camera
 orbiting the plane unless ``val_warp`` says otherwise) and the one-change-at-a-time invariance
-table of :mod:`descpp.eval.invariance`. A checkpoint is *eligible* when it loses on neither half
-(RG@5 >= 0 on illumination and on viewpoint) and on no invariance row by more than
-:data:`MAX_ROW_LOSS` MMA@3. The identity (the raw descriptors) is always a candidate: a checkpoint
+table of :mod:`descpp.eval.invariance`, optionally also on a second folder
+(``cfg.val_invariance_images``: held-out textures, whose roll rows the photographs under-state). A
+checkpoint is *eligible* when it loses on neither half (RG@5 >= 0 on illumination and on viewpoint)
+and on no invariance row of either table by more than :data:`MAX_ROW_LOSS` MMA@3. The identity (the raw descriptors) is always a candidate: a checkpoint
 is kept only when it is eligible and its overall MMA@5 beats both the identity's and every
 earlier kept one's.
 """
@@ -37,7 +38,8 @@ def validate_enhancer(enhancer, cfg, out: Path, progress: bool = False) -> dict:
     ``val_rg{3,5}_<split>`` (in %; None for a split without pairs), with ``cfg.val_invariance``
     ``val_inv_delta3`` (per row), ``val_inv_worst3``, ``val_frame_dependence`` and
     ``val_order_dependence`` (see :func:`~descpp.eval.invariance.frame_dependence` and
-    :func:`~descpp.eval.invariance.order_dependence`), and ``val_eligible``.
+    :func:`~descpp.eval.invariance.order_dependence`), with ``cfg.val_invariance_images`` also
+    ``val_inv_images_delta3`` and ``val_inv_images_worst3`` (that folder's table), and ``val_eligible``.
     """
     from ..data.hpatches import synthesize
     from ..eval.hpatches import SPLITS, evaluate
@@ -75,18 +77,23 @@ def validate_enhancer(enhancer, cfg, out: Path, progress: bool = False) -> dict:
         record["val_inv_worst3"] = worst_delta(inv, f"{ext}+descpp")
         record["val_frame_dependence"] = inv["methods"][f"{ext}+descpp"]["frame_dependence"]
         record["val_order_dependence"] = inv["methods"][f"{ext}+descpp"]["order_dependence"]
+        if cfg.val_invariance_images:
+            extra = evaluate_invariance(cfg.val_invariance_images, methods, seed=cfg.seed,
+                                        cache_dir=out / "val_cache_invariance_images", progress=progress)
+            record["val_inv_images_delta3"] = extra["methods"][f"{ext}+descpp"]["delta3"]
+            record["val_inv_images_worst3"] = worst_delta(extra, f"{ext}+descpp")
     record["val_eligible"] = eligible(record)
     return record
 
 
 def eligible(record: dict) -> bool:
     """Whether a validation record may ship: no loss on either half, none beyond
-    :data:`MAX_ROW_LOSS` on an invariance row (when the record has the table)."""
+    :data:`MAX_ROW_LOSS` on a row of either invariance table (those the record has)."""
     halves = [record.get(f"val_rg5_{s}") for s in ("illumination", "viewpoint")]
     if any(h is not None and h < 0 for h in halves):
         return False
-    worst = record.get("val_inv_worst3")
-    return worst is None or worst >= -MAX_ROW_LOSS
+    worst = [record.get(k) for k in ("val_inv_worst3", "val_inv_images_worst3")]
+    return all(w is None or w >= -MAX_ROW_LOSS for w in worst)
 
 
 def identity_score(record: dict) -> float:
