@@ -550,6 +550,41 @@ def test_a_roll_ensemble_run_trains_the_mean_and_its_file_runs_as_one(photo_dir,
         export_torchscript(load_model("orb", path), tmp_path / "m.pt")
 
 
+def test_the_roll_term_is_how_far_the_output_moves_with_the_frame(photo_dir, tmp_path):
+    """--roll-weight W adds W times the summed output change under a random roll of one view's
+    frame: positive for a network that reads positions, zero for one blind to them and to the
+    orientation (a roll changes nothing it sees); a run logs it."""
+    from descpp.train.loss import output_change
+    from descpp.train.objective import pair_inputs, pair_objective
+
+    a = torch.tensor([[1.0, -1.0, 1.0, -1.0]])
+    assert float(output_change(a, a, True)) == 0.0 and float(output_change(a, -a, True)) == 1.0
+    u = torch.nn.functional.normalize(torch.ones(1, 4), dim=-1)
+    assert float(output_change(u, -u, False)) == pytest.approx(1.0)
+
+    def term(**kw):
+        tr = Trainer(_cfg(photo_dir, tmp_path / "run", roll_weight=2.0, max_steps=1, dropout=0.0, **kw))
+        with torch.no_grad():
+            for p in tr.model.parameters():  # the identity start ignores the geometry altogether
+                p.add_(0.05 * torch.randn_like(p))
+        views = pair_inputs(tr.dataset.get(0), tr.model.config)
+        tr.model.eval()
+        with torch.no_grad():
+            loss, stats = pair_objective(tr.model, views, tr.cfg, tr.device)
+            off, stats_off = pair_objective(tr.model, views, dataclasses.replace(tr.cfg, roll_weight=0.0), tr.device)
+        assert stats_off["roll"] == 0.0
+        assert float(loss) == pytest.approx(float(off) + 2.0 * stats["roll"], rel=1e-4, abs=1e-6)
+        tr.model.train()
+        return tr, stats["roll"]
+
+    tr, roll = term()
+    assert roll > 1e-4
+    assert term(blind_geometry="x,y,orientation")[1] == pytest.approx(0.0, abs=1e-6)
+    tr.fit()
+    log = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert any(r.get("roll", 0) > 0 for r in log)
+
+
 def test_a_local_context_run_saves_its_radius_and_exports(photo_dir, tmp_path):
     from descpp import load_model
     from descpp.export import export_torchscript

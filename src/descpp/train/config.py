@@ -52,6 +52,9 @@ class TrainConfig:
                                             "similarity to the other view below --unmatched-margin), excess (their "
                                             "soft maximum similarity to it no higher than raw's) or mutual (their "
                                             "soft chance of a mutual nearest-neighbour match no higher than raw's)")
+    roll_weight: float = _option(0.0, "weight of the term on how far the output moves when the keypoint frame "
+                                      "rolls (one view's geometry inputs under a random roll about the image "
+                                      "centre, one more forward pass; summed over keypoints, 0: off)")
     bf16: bool | str = _option("auto", 'bf16 autocast: true, false or "auto" (on CUDA, and on CPUs that '
                                        'multiply bf16 natively: AMX / AVX512-BF16; elsewhere it is emulated, slower)')
     resample: bool = _option(False, "new random views every epoch (re-extracts features)")

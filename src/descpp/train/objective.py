@@ -1,5 +1,5 @@
 """One training pair's network inputs and loss: the FastAP booster (the paper's) plus the optional
-softmax term, for both directions of the pair."""
+softmax, unmatched and roll terms, for both directions of the pair."""
 from __future__ import annotations
 
 import time
@@ -11,11 +11,13 @@ import torch
 from ..inputs import jitter_geometry, jitter_scale, jitter_zoom, jittered_zorder, prepare_inputs, reorder_rows, roll_geometry
 from ..model.descpp import straight_through_sign
 from ..roll_ensemble import with_roll_ensemble
-from .loss import booster_terms, make_labels, pair_ap, pair_nce, unmatched_excess, unmatched_mutual, unmatched_nce
+from .loss import (booster_terms, make_labels, output_change, pair_ap, pair_nce, unmatched_excess, unmatched_mutual,
+                   unmatched_nce)
 
 # Per-anchor sums a pair reports (divide by the anchor count for means): AP of the enhanced
-# descriptors as trained, of the raw ones, booster term, softmax term, AP of the binarised output.
-STAT_KEYS = ("ap", "ap_orig", "boost", "nce", "ap_sign", "unmatched")
+# descriptors as trained, of the raw ones, booster term, softmax term, AP of the binarised output,
+# the unmatched term, the roll term (summed over keypoints).
+STAT_KEYS = ("ap", "ap_orig", "boost", "nce", "ap_sign", "unmatched", "roll")
 
 
 def pair_inputs(pair, config, rng=None, order_rng=None, roll_rng=None, scale_rng=None, max_scale: float = 1.0,
@@ -76,11 +78,18 @@ def pair_objective(model, views, cfg, device, timings: dict | None = None) -> tu
     with ctx:
         net = with_roll_ensemble(model, model.config)
         ea, eb = net(da, ga).float(), net(db, gb).float()
+        if cfg.roll_weight:  # the roll is drawn from torch's generator, which checkpoints keep
+            theta = float(torch.rand(()) * 2 * np.pi - np.pi)
+            rolled = net(da, roll_geometry(ga, model.config, theta)).float()
+    loss = ea.new_zeros(())
+    stats = dict.fromkeys(STAT_KEYS, 0.0)
+    if cfg.roll_weight:  # on the tanh values: the sign has no gradient to move
+        roll = output_change(ea, rolled, binary).sum()
+        loss = loss + cfg.roll_weight * roll
+        stats["roll"] = float(roll.detach())
     if binary and cfg.binary_loss == "ste":
         ea, eb = straight_through_sign(ea), straight_through_sign(eb)
     t1 = time.perf_counter()
-    loss = ea.new_zeros(())
-    stats = dict.fromkeys(STAT_KEYS, 0.0)
     for (x, y, ox, oy), lab in (((ea, eb, da, db), lab_ab), ((eb, ea, db, da), lab_ba)):
         lab = lab.to(device)
         if cfg.unmatched_weight:
