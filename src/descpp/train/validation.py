@@ -6,9 +6,9 @@ orbiting the plane unless ``val_warp`` says otherwise) and the one-change-at-a-t
 table of :mod:`descpp.eval.invariance`, optionally also on a second folder
 (``cfg.val_invariance_images``: held-out textures, whose roll rows the photographs under-state). A
 checkpoint is *eligible* when it loses on neither half (RG@5 >= 0 on illumination and on viewpoint)
-and on no invariance row of either table by more than :data:`MAX_ROW_LOSS` MMA@3. The identity (the raw descriptors) is always a candidate: a checkpoint
-is kept only when it is eligible and its overall MMA@5 beats both the identity's and every
-earlier kept one's.
+and on no invariance row of either table by more than :data:`MAX_ROW_LOSS` MMA@3. The identity
+(the raw descriptors) is always a candidate: a checkpoint is kept only when it is eligible and its
+overall MMA@5 beats both the identity's and every earlier kept one's.
 """
 from __future__ import annotations
 
