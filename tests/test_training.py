@@ -554,13 +554,13 @@ def test_the_roll_term_is_how_far_the_output_moves_with_the_frame(photo_dir, tmp
     """--roll-weight W adds W times the summed output change under a random roll of one view's
     frame: positive for a network that reads positions, zero for one blind to them and to the
     orientation (a roll changes nothing it sees); a run logs it."""
-    from descpp.train.loss import output_change
+    from descpp.train.loss import soft_output_change
     from descpp.train.objective import pair_inputs, pair_objective
 
     a = torch.tensor([[1.0, -1.0, 1.0, -1.0]])
-    assert float(output_change(a, a, True)) == 0.0 and float(output_change(a, -a, True)) == 1.0
+    assert float(soft_output_change(a, a, True)) == 0.0 and float(soft_output_change(a, -a, True)) == 1.0
     u = torch.nn.functional.normalize(torch.ones(1, 4), dim=-1)
-    assert float(output_change(u, -u, False)) == pytest.approx(1.0)
+    assert float(soft_output_change(u, -u, False)) == pytest.approx(1.0)
 
     def term(**kw):
         tr = Trainer(_cfg(photo_dir, tmp_path / "run", roll_weight=2.0, max_steps=1, dropout=0.0, **kw))

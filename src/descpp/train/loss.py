@@ -210,11 +210,13 @@ def unmatched_mutual(desc_a: torch.Tensor, desc_b: torch.Tensor, raw_a: torch.Te
     return torch.relu(chance(desc_a, desc_b) - raw)
 
 
-def output_change(out: torch.Tensor, moved: torch.Tensor, binary: bool) -> torch.Tensor:
-    """How far each keypoint's output moved, (N,) in [0, 1]: ``out`` and ``moved`` (N, D) are the
-    network's outputs for the same keypoints under two keypoint frames. Binary presets (tanh values
-    in [-1, 1]): the mean squared change over 4, so a flipped bit counts 1/D; float presets (unit
-    vectors): the squared distance over 4."""
+def soft_output_change(out: torch.Tensor, moved: torch.Tensor, binary: bool) -> torch.Tensor:
+    """How far each keypoint's output moved, (N,) in [0, 1], differentiably: ``out`` and ``moved``
+    (N, D) are the network's outputs for the same keypoints under two keypoint frames. The training
+    counterpart of :func:`descpp.matching.output_change` (the measured figure, without gradient).
+    Binary presets (tanh values in [-1, 1]): the mean squared change over 4, which for ±1 outputs is
+    that function's fraction of flipped signs; float presets (unit vectors): the squared distance
+    over 4, half its 1 - cosine."""
     sq = (out - moved).pow(2)
     return sq.mean(dim=-1) / 4 if binary else sq.sum(dim=-1) / 4
 

@@ -11,8 +11,8 @@ import torch
 from ..inputs import jitter_geometry, jitter_scale, jitter_zoom, jittered_zorder, prepare_inputs, reorder_rows, roll_geometry
 from ..model.descpp import straight_through_sign
 from ..roll_ensemble import with_roll_ensemble
-from .loss import (booster_terms, make_labels, output_change, pair_ap, pair_nce, unmatched_excess, unmatched_mutual,
-                   unmatched_nce)
+from .loss import (booster_terms, make_labels, pair_ap, pair_nce, soft_output_change, unmatched_excess,
+                   unmatched_mutual, unmatched_nce)
 
 # Per-anchor sums a pair reports (divide by the anchor count for means): AP of the enhanced
 # descriptors as trained, of the raw ones, booster term, softmax term, AP of the binarised output,
@@ -84,7 +84,7 @@ def pair_objective(model, views, cfg, device, timings: dict | None = None) -> tu
     loss = ea.new_zeros(())
     stats = dict.fromkeys(STAT_KEYS, 0.0)
     if cfg.roll_weight:  # on the tanh values: the sign has no gradient to move
-        roll = output_change(ea, rolled, binary).sum()
+        roll = soft_output_change(ea, rolled, binary).sum()
         loss = loss + cfg.roll_weight * roll
         stats["roll"] = float(roll.detach())
     if binary and cfg.binary_loss == "ste":
