@@ -585,6 +585,43 @@ def test_the_roll_term_is_how_far_the_output_moves_with_the_frame(photo_dir, tmp
     assert any(r.get("roll", 0) > 0 for r in log)
 
 
+def test_the_roll_terms_zoom_moves_positions_and_scales_too(photo_dir, tmp_path):
+    """--roll-zoom Z zooms the roll term's frame about the centre as well (numpy or torch alike): a
+    network blind to positions and orientation but not to scale feels it, where a roll alone
+    changes nothing it sees; blind to scale as well it feels nothing."""
+    from descpp.config import get_config
+    from descpp.inputs import prepare_inputs, zoom_geometry
+    from descpp.train.config import TrainConfig
+    from descpp.train.objective import pair_inputs, pair_objective
+
+    from .conftest import random_features
+
+    cfg = get_config("orb")
+    _, geo, _ = prepare_inputs(cfg, random_features(50, "orb"))
+    out = zoom_geometry(geo, cfg, 1.5)
+    np.testing.assert_allclose(out[:, :3], 1.5 * geo[:, :3], rtol=1e-6)
+    np.testing.assert_array_equal(out[:, 3], geo[:, 3])
+    np.testing.assert_allclose(zoom_geometry(torch.from_numpy(geo), cfg, 1.5).numpy(), out, rtol=1e-6)
+    with pytest.raises(ValueError, match="image-frame"):
+        zoom_geometry(geo, dataclasses.replace(cfg, geometry_frame="local"), 1.5)
+    with pytest.raises(ValueError, match="roll_weight"):
+        TrainConfig(roll_zoom=2.0)
+
+    def term(**kw):
+        tr = Trainer(_cfg(photo_dir, tmp_path / "run", roll_weight=1.0, max_steps=1, dropout=0.0, **kw))
+        with torch.no_grad():
+            for p in tr.model.parameters():
+                p.add_(0.3 * torch.randn_like(p))  # far from the identity, which ignores the geometry
+        tr.model.eval()
+        with torch.no_grad():
+            _, stats = pair_objective(tr.model, pair_inputs(tr.dataset.get(0), tr.model.config), tr.cfg, tr.device)
+        return stats["roll"]
+
+    assert term(blind_geometry="x,y,orientation") == pytest.approx(0.0, abs=1e-6)
+    assert term(blind_geometry="x,y,orientation", roll_zoom=2.0) > 1e-3
+    assert term(blind_geometry="x,y,scale,orientation", roll_zoom=2.0) == pytest.approx(0.0, abs=1e-6)
+
+
 def test_a_local_context_run_saves_its_radius_and_exports(photo_dir, tmp_path):
     from descpp import load_model
     from descpp.export import export_torchscript

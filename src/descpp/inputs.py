@@ -238,14 +238,30 @@ def _times_one_factor(geo: np.ndarray, config, rng: np.random.Generator, max_fac
     no draw from ``rng`` for local-frame inputs, which are returned as they are."""
     if max_factor < 1.0:
         raise ValueError(f"the {what} jitter's max_factor must be >= 1, got {max_factor}")
-    out = np.array(geo, np.float32, copy=True)
     if config.geometry_frame == "local":
-        return out
-    f = np.float32(np.exp(rng.uniform(-np.log(max_factor), np.log(max_factor))))
+        return np.array(geo, np.float32, copy=True)
+    f = float(np.exp(rng.uniform(-np.log(max_factor), np.log(max_factor))))
+    return _scale_geometry(geo, config, f, positions)
+
+
+def zoom_geometry(geo, config, factor: float):
+    """Image-frame geometry inputs (..., G), numpy or torch, as a zoom by ``factor`` about the image
+    centre gives them: positions (normalised about the centre) and ``scale`` columns times
+    ``factor``, other columns as they are. Same kind out as in."""
+    if config.geometry_frame != "image":
+        raise ValueError(f"a zoom of the keypoint frame is defined for image-frame inputs, not "
+                         f"{config.geometry_frame!r} ones (they do not move with a zoom)")
+    return _scale_geometry(geo, config, factor, positions=True)
+
+
+def _scale_geometry(geo, config, factor: float, positions: bool):
+    """A float32 copy of ``geo`` (..., G), numpy or torch, with its ``scale`` column, and the
+    positions if ``positions``, times ``factor``."""
+    out = geo.clone().float() if isinstance(geo, torch.Tensor) else np.array(geo, np.float32, copy=True)
     if positions:
-        out[:, :2] *= f
+        out[..., :2] *= factor
     if "scale" in config.geometry:
-        out[:, config.geometry.index("scale")] *= f
+        out[..., config.geometry.index("scale")] *= factor
     return out
 
 

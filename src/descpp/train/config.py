@@ -55,6 +55,9 @@ class TrainConfig:
     roll_weight: float = _option(0.0, "weight of the term on how far the output moves when the keypoint frame "
                                       "rolls (one view's geometry inputs under a random roll about the image "
                                       "centre, one more forward pass; summed over keypoints, 0: off)")
+    roll_zoom: float = _option(1.0, "the roll term's frame also zooms about the image centre by one factor drawn "
+                                    "log-uniformly in [1/Z, Z] (positions and scale inputs times it: the "
+                                    "output held under a roll and a zoom together; 1: roll only)")
     bf16: bool | str = _option("auto", 'bf16 autocast: true, false or "auto" (on CUDA, and on CPUs that '
                                        'multiply bf16 natively: AMX / AVX512-BF16; elsewhere it is emulated, slower)')
     resample: bool = _option(False, "new random views every epoch (re-extracts features)")
@@ -125,6 +128,10 @@ class TrainConfig:
             raise ValueError(f"scale_jitter must be >= 1 (1: off), got {self.scale_jitter}")
         if not float(self.zoom_jitter) >= 1.0:
             raise ValueError(f"zoom_jitter must be >= 1 (1: off), got {self.zoom_jitter}")
+        if not float(self.roll_zoom) >= 1.0:
+            raise ValueError(f"roll_zoom must be >= 1 (1: roll only), got {self.roll_zoom}")
+        if float(self.roll_zoom) > 1.0 and not self.roll_weight:
+            raise ValueError("roll_zoom zooms the roll term's frame: it needs roll_weight > 0")
         if self.mix_data is not None:
             self.mix_source()
 

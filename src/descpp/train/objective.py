@@ -8,7 +8,8 @@ from contextlib import nullcontext
 import numpy as np
 import torch
 
-from ..inputs import jitter_geometry, jitter_scale, jitter_zoom, jittered_zorder, prepare_inputs, reorder_rows, roll_geometry
+from ..inputs import (jitter_geometry, jitter_scale, jitter_zoom, jittered_zorder, prepare_inputs, reorder_rows,
+                      roll_geometry, zoom_geometry)
 from ..model.descpp import straight_through_sign
 from ..roll_ensemble import with_roll_ensemble
 from .loss import (booster_terms, make_labels, pair_ap, pair_nce, soft_output_change, unmatched_excess,
@@ -78,9 +79,12 @@ def pair_objective(model, views, cfg, device, timings: dict | None = None) -> tu
     with ctx:
         net = with_roll_ensemble(model, model.config)
         ea, eb = net(da, ga).float(), net(db, gb).float()
-        if cfg.roll_weight:  # the roll is drawn from torch's generator, which checkpoints keep
+        if cfg.roll_weight:  # the roll (and zoom) is drawn from torch's generator, which checkpoints keep
             theta = float(torch.rand(()) * 2 * np.pi - np.pi)
-            rolled = net(da, roll_geometry(ga, model.config, theta)).float()
+            moved = roll_geometry(ga, model.config, theta)
+            if cfg.roll_zoom > 1:
+                moved = zoom_geometry(moved, model.config, float(cfg.roll_zoom ** (torch.rand(()) * 2 - 1)))
+            rolled = net(da, moved).float()
     loss = ea.new_zeros(())
     stats = dict.fromkeys(STAT_KEYS, 0.0)
     if cfg.roll_weight:  # on the tanh values: the sign has no gradient to move
