@@ -282,9 +282,16 @@ def test_shipped_training_configs_parse(preset):
 def test_invariance_campaign_config_parses():
     from pathlib import Path
 
-    cfg = TrainConfig.from_yaml(Path(__file__).resolve().parents[1] / "configs" / "orb_invariant.yaml")
+    from descpp import load_model
+
+    root = Path(__file__).resolve().parents[1]
+    cfg = TrainConfig.from_yaml(root / "configs" / "orb_invariant.yaml")
     assert (cfg.warp, cfg.max_rotation_deg, cfg.max_zoom, cfg.max_tilt_deg) == ("orbit", 180, 2.0, 70)
-    assert cfg.clean_reference is True and cfg.init == "default" and cfg.bf16 == "auto"
+    assert cfg.clean_reference is True and cfg.bf16 == "auto"
+    # the campaign starts from the ORB file shipped before it, kept in the repository (not "default",
+    # which is whatever ships now)
+    assert cfg.init == "campaign/orb_invariant/start.safetensors"
+    assert load_model("orb", weights=root / cfg.init).config.preset == "orb"
 
 
 def test_bf16_auto_autocasts_only_where_the_cpu_multiplies_bf16(monkeypatch):
