@@ -1,11 +1,11 @@
 # Issue 24's ORB campaign: fine-tunes the ORB weights shipped before it (campaign/orb_invariant/
 # start.safetensors, which gain under illumination change but lose under roll, zoom and tilt) on the
 # geometry of real use. Pairs are warped by a camera orbiting the plane: roll over the full circle,
-# zoom 0.5-2x, tilt to 70 degrees; a third of the
-# pairs are photometric-only, and only view B changes photometrically (HPatches' reference stays
-# clean). A quarter of the images come from photographs (GCompris, Stellarium), the rest from the
-# game and desktop artwork pool. Weights are snapshot every 50 steps (200 pairs) and chosen
-# afterwards by `descpp train select` on held-out photographs (never on scikit-image's).
+# zoom 0.5-2x, tilt to 70 degrees; a third of the pairs are photometric-only, and only view B changes
+# photometrically (HPatches' reference stays clean). A quarter of the images come from photographs
+# (GCompris, Stellarium), the rest from the game and desktop artwork pool. Weights are snapshot every
+# 50 steps (200 pairs) and chosen afterwards by `descpp train select` on held-out photographs (never
+# on scikit-image's).
 preset: orb
 init: campaign/orb_invariant/start.safetensors   # the ORB file shipped before the campaign (0ea6fa5)
 lr: 0.0003

@@ -557,6 +557,16 @@ def test_a_roll_ensemble_run_trains_the_mean_and_its_file_runs_as_one(photo_dir,
         export_torchscript(load_model("orb", path), tmp_path / "m.pt")
 
 
+def _trainer_off_the_identity(photo_dir, out, noise: float, **kw):
+    """A one-step, dropout-free Trainer whose parameters are moved off the identity start by Gaussian
+    noise of this scale (the identity ignores the geometry altogether, so no term on it could move)."""
+    tr = Trainer(_cfg(photo_dir, out, max_steps=1, dropout=0.0, **kw))
+    with torch.no_grad():
+        for p in tr.model.parameters():
+            p.add_(noise * torch.randn_like(p))
+    return tr
+
+
 def test_the_roll_term_is_how_far_the_output_moves_with_the_frame(photo_dir, tmp_path):
     """--roll-weight W adds W times the summed output change under a random roll of one view's
     frame: positive for a network that reads positions, zero for one blind to them and to the
@@ -570,10 +580,7 @@ def test_the_roll_term_is_how_far_the_output_moves_with_the_frame(photo_dir, tmp
     assert float(soft_output_change(u, -u, False)) == pytest.approx(1.0)
 
     def term(**kw):
-        tr = Trainer(_cfg(photo_dir, tmp_path / "run", roll_weight=2.0, max_steps=1, dropout=0.0, **kw))
-        with torch.no_grad():
-            for p in tr.model.parameters():  # the identity start ignores the geometry altogether
-                p.add_(0.05 * torch.randn_like(p))
+        tr = _trainer_off_the_identity(photo_dir, tmp_path / "run", 0.05, roll_weight=2.0, **kw)
         views = pair_inputs(tr.dataset.get(0), tr.model.config)
         tr.model.eval()
         with torch.no_grad():
@@ -615,10 +622,7 @@ def test_the_roll_terms_zoom_moves_positions_and_scales_too(photo_dir, tmp_path)
         TrainConfig(roll_zoom=2.0)
 
     def term(**kw):
-        tr = Trainer(_cfg(photo_dir, tmp_path / "run", roll_weight=1.0, max_steps=1, dropout=0.0, **kw))
-        with torch.no_grad():
-            for p in tr.model.parameters():
-                p.add_(0.3 * torch.randn_like(p))  # far from the identity, which ignores the geometry
+        tr = _trainer_off_the_identity(photo_dir, tmp_path / "run", 0.3, roll_weight=1.0, **kw)
         tr.model.eval()
         with torch.no_grad():
             _, stats = pair_objective(tr.model, pair_inputs(tr.dataset.get(0), tr.model.config), tr.cfg, tr.device)
