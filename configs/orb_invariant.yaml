@@ -4,7 +4,7 @@
 # zoom 0.5-2x, tilt to 70 degrees; a third of the pairs are photometric-only, and only view B changes
 # photometrically (HPatches' reference stays clean). A quarter of the images come from photographs
 # (GCompris, Stellarium), the rest from the game and desktop artwork pool. Weights are snapshot every
-# 50 steps (200 pairs) and chosen afterwards by `descpp train select` on held-out photographs (never
+# 50 steps (200 pairs) and chosen afterwards by `descpp select` on held-out photographs (never
 # on scikit-image's).
 preset: orb
 init: campaign/orb_invariant/start.safetensors   # the ORB file shipped before the campaign (0ea6fa5)

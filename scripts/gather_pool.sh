@@ -15,9 +15,11 @@
 # them (only when POOL/photos2 is not there yet); `descpp data gather` refuses the packages reserved for evaluation and de-duplicates every
 # image against scikit-image's photos (and the training photos against POOL/val_photos).
 set -euo pipefail
-pool="${1:-runs/pool}"
+pool=runs/pool
 depth=0
-[ "${2:-}" = "--depth" ] && depth=1
+for arg in "$@"; do
+  if [ "$arg" = --depth ]; then depth=1; else pool="$arg"; fi
+done
 debs="$pool/debs"
 staging="$pool/staging"
 artwork="redeclipse-data torcs-data megaglest-data trigger-rally-data extremetuxracer-data desktop-base
