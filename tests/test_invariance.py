@@ -195,7 +195,14 @@ def test_invariance_table_finds_a_pose_dependent_enhancer(photo_dir, tmp_path):
     assert rot < -0.3          # every keypoint's sector changes under a 90 degree roll
     assert rot < photo - 0.2   # a photometric change leaves most orientations in their sector
     assert worst_delta(res, "orb+pose") == rot
-    assert "| rotation 90 deg |" in markdown_table(res)
+    per_photo = np.array(res["methods"]["orb+pose"]["delta3_per_image"])
+    assert per_photo.shape == (len(res["images"]), 2)
+    np.testing.assert_allclose(per_photo.mean(axis=0), [rot, photo], atol=1e-12)  # the rows are their means
+    se = res["methods"]["orb+pose"]["delta3_se"]
+    np.testing.assert_allclose(se, per_photo.std(axis=0, ddof=1) / np.sqrt(len(per_photo)))
+    assert res["methods"]["orb+same"]["delta3_se"] == [0.0, 0.0]
+    table = markdown_table(res)
+    assert "| rotation 90 deg |" in table and f"({rot:+.3f} ± {se[0]:.3f})" in table
     plot_invariance(res, tmp_path / "inv.png")
     assert (tmp_path / "inv.png").stat().st_size > 1000
     again = evaluate_invariance(photo_dir, methods[:1], changes, cache_dir=tmp_path, progress=False)

@@ -93,7 +93,11 @@ def evaluate_invariance(images, methods: list[Method], changes=DEFAULT_CHANGES, 
 
     ``images`` is a folder or a list of image files. Returns the JSON-ready results:
     ``rows`` (one per change), ``methods[name]["mma"]`` (rows x thresholds) and, for an enhanced
-    method, ``methods[name]["delta3"]`` (its MMA@3 minus its raw extractor's, per row).
+    method, ``methods[name]["delta3"]`` (its MMA@3 minus its raw extractor's, per row),
+    ``"delta3_per_image"`` (photos x rows) and ``"delta3_se"`` (per row, the standard error of the
+    mean over the photos; None for one photo). A row's change is a mean over photos whose own
+    changes spread widely (a few symmetric or repetitive images can lose tenths where most move
+    by hundredths), so a threshold on it means little without its standard error.
     """
     from tqdm import tqdm
 
@@ -107,6 +111,8 @@ def evaluate_invariance(images, methods: list[Method], changes=DEFAULT_CHANGES, 
     cache = FeatureCache(Path(cache_dir) / f"inv-s{seed}-m{max_side}" if cache_dir else None)
     built = {m.name: m.build() for m in methods}
     per = {m.name: np.zeros((len(changes), len(THRESHOLDS))) for m in methods}
+    i3 = THRESHOLDS.index(3)
+    per_image3 = {m.name: np.zeros((len(paths), len(changes))) for m in methods}  # MMA@3 of each photo
     n_matches = {m.name: np.zeros(len(changes)) for m in methods}
     frame = {m.name: [] for m in methods if m.enhanced}
     order = {m.name: [] for m in methods if m.enhanced}
@@ -134,9 +140,10 @@ def evaluate_invariance(images, methods: list[Method], changes=DEFAULT_CHANGES, 
             for r, (change, (view, H)) in enumerate(zip(changes, views)):
                 other = features(change.label.replace(" ", "_"), view)
                 _, idxs = match(ref["descriptors"], other["descriptors"])
-                per[m.name][r] += pair_accuracy(ref["keypoints"], other["keypoints"], idxs, H)
+                acc = pair_accuracy(ref["keypoints"], other["keypoints"], idxs, H)
+                per[m.name][r] += acc
+                per_image3[m.name][j, r] = acc[i3]
                 n_matches[m.name][r] += len(idxs)
-    i3 = THRESHOLDS.index(3)
     results = {"images": [str(p) for p in paths], "seed": seed, "max_side": max_side,
                "thresholds": list(THRESHOLDS),
                "rows": [{"family": c.family, "value": c.value, "label": c.label} for c in changes],
@@ -149,6 +156,10 @@ def evaluate_invariance(images, methods: list[Method], changes=DEFAULT_CHANGES, 
             base = next(o for o in methods if not o.enhanced and o.extractor_name == m.extractor_name)
             entry["baseline"] = base.name
             entry["delta3"] = (mma[:, i3] - per[base.name][:, i3] / len(paths)).tolist()
+            per_photo = per_image3[m.name] - per_image3[base.name]
+            entry["delta3_per_image"] = per_photo.tolist()
+            entry["delta3_se"] = (per_photo.std(axis=0, ddof=1) / np.sqrt(len(paths))).tolist() \
+                if len(paths) > 1 else None
             entry["frame_dependence"] = float(np.mean(frame[m.name])) if frame[m.name] else None
             entry["order_dependence"] = float(np.mean(order[m.name])) if order[m.name] else None
         results["methods"][m.name] = entry
@@ -195,7 +206,8 @@ def worst_delta(results: dict, method: str) -> float:
 
 
 def markdown_table(results: dict, t: int = 3) -> str:
-    """One row per change: MMA@t of every method, enhanced ones with their change against raw."""
+    """One row per change: MMA@t of every method, enhanced ones with their change against raw
+    (at t = 3, ± its standard error over the photos)."""
     i = results["thresholds"].index(t)
     names = list(results["methods"])
     head = "| change | " + " | ".join(names) + " |"
@@ -205,8 +217,9 @@ def markdown_table(results: dict, t: int = 3) -> str:
         for name in names:
             e = results["methods"][name]
             v = e["mma"][r][i]
-            cells.append(f"{v:.3f}" if not e["enhanced"] else
-                         f"{v:.3f} ({e['delta3'][r]:+.3f})" if t == 3 else f"{v:.3f}")
+            se = e.get("delta3_se")
+            cells.append(f"{v:.3f}" if not e["enhanced"] or t != 3 else
+                         f"{v:.3f} ({e['delta3'][r]:+.3f}" + (f" ± {se[r]:.3f})" if se else ")"))
         lines.append(f"| {row['label']} | " + " | ".join(cells) + " |")
     for key, label in (("frame_dependence", "the keypoint frame moves"), ("order_dependence", "the sequence order changes")):
         lines.append(f"| output change when only {label} | " + " | ".join(
