@@ -92,3 +92,26 @@ def test_int8_torchscript_export_runs_the_int8_network(tmp_path, capsys):
     assert main(["export", "--preset", "orb", "--format", "onnx", "--dtype", "int8", "--out",
                  str(tmp_path / "x.onnx")]) == 2
     assert "TorchScript only" in capsys.readouterr().err
+
+
+def test_export_roll_ensemble_of_the_shipped_file(tmp_path, capsys):
+    """``descpp export --roll-ensemble 4`` puts the mean over four rolls into the graph: the file
+    agrees with the ensemble in PyTorch and, unlike the single network, ignores a quarter roll of
+    its geometry inputs."""
+    from descpp.cli import main
+    from descpp.export import load_torchscript
+    from descpp.inputs import generated_inputs, roll_geometry
+
+    out = tmp_path / "orb_roll4.pt"
+    assert main(["export", "--preset", "orb", "--format", "torchscript", "--roll-ensemble", "4", "--out", str(out),
+                 "--check"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["roll_ensemble"] == 4 and all(c["bit_agreement"] == 1.0 for c in report["check"].values())
+    single = Enhancer("orb", device="cpu", dtype="fp32").model
+    loaded = load_torchscript(out)
+    d, k = generated_inputs(single.config, 500, seed=1)
+    turned = roll_geometry(k, single.config, np.pi / 2)
+    with torch.inference_mode():
+        torch.testing.assert_close(loaded(d, turned), loaded(d, k), atol=1e-4, rtol=0)
+        moved = ((single(d, turned) >= 0) != (single(d, k) >= 0)).float().mean()
+    assert moved > 0.001  # the shipped single network does move under that roll

@@ -530,10 +530,11 @@ def test_a_run_in_the_local_frame_saves_it_and_its_file_refuses_export(photo_dir
 def test_a_roll_ensemble_run_trains_the_mean_and_its_file_runs_as_one(photo_dir, tmp_path):
     """--roll-ensemble K trains the mean over K rolls (the loss sees RollEnsemble's output), stores K
     with the weights so an Enhancer of the file runs the ensemble unasked (and can be told
-    otherwise), and the C++ export refuses it."""
+    otherwise), and the C++ export holds the K rolls, so the exported graph keeps its invariance."""
     from descpp import Enhancer, load_model
-    from descpp.export import export_torchscript
-    from descpp.inputs import roll_geometry
+    from descpp.export import export_torchscript, load_torchscript
+    from descpp.inputs import generated_inputs, roll_geometry
+    from descpp.roll_ensemble import with_roll_ensemble
     from descpp.train.objective import pair_inputs, pair_objective
 
     tr = Trainer(_cfg(photo_dir, tmp_path / "run", roll_ensemble=4, max_steps=1, dropout=0.0))
@@ -553,8 +554,16 @@ def test_a_roll_ensemble_run_trains_the_mean_and_its_file_runs_as_one(photo_dir,
     assert load_model("orb", path).config.roll_ensemble == 4
     assert Enhancer("orb", weights=path, device="cpu", dtype="fp32").config.roll_ensemble == 4
     assert Enhancer("orb", weights=path, device="cpu", dtype="fp32", roll_ensemble=1).config.roll_ensemble == 1
-    with pytest.raises(ValueError, match="rolls of the keypoint"):
-        export_torchscript(load_model("orb", path), tmp_path / "m.pt")
+    trained = load_model("orb", path).eval()
+    exported = load_torchscript(export_torchscript(trained, tmp_path / "m.pt"))
+    d, g = generated_inputs(trained.config, 300, seed=3)
+    with torch.no_grad():
+        ref = with_roll_ensemble(trained, trained.config)(d, g)
+        out = exported(d, g)
+        turned = exported(d, roll_geometry(g, trained.config, np.pi / 2))
+    assert ((out >= 0) == (ref >= 0)).float().mean() > 0.999  # the exported graph is the ensemble
+    assert not torch.equal(out, trained(d, g))                 # ... not the single network
+    torch.testing.assert_close(turned, out, atol=1e-4, rtol=0)  # a quarter roll permutes its terms
 
 
 def _trainer_off_the_identity(photo_dir, out, noise: float, **kw):

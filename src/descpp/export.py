@@ -4,7 +4,9 @@ The graph takes the network-ready inputs of :meth:`DescPP.forward` for one image
 ``descriptors`` (N, D) float32 (±1 bits for ORB) and ``keypoints`` (N, G) float32 (normalised,
 Z-ordered), and returns ``enhanced`` (N, D): tanh values for binary presets, unit vectors for float
 ones. Packing, Z-order and un-sorting stay with the caller (see integrations/orbslam). N is
-dynamic and the scan is not unrolled over N: it runs the exportable chunked scan.
+dynamic and the scan is not unrolled over N: it runs the exportable chunked scan. Weights trained
+as a roll ensemble (``config.roll_ensemble`` K > 1) are exported as they run: the graph holds the
+K rolls of the keypoint frame and their mean, so a caller feeds it the plain inputs.
 """
 from __future__ import annotations
 
@@ -14,15 +16,18 @@ import torch
 
 from .inputs import generated_inputs
 from .model import DescPP
+from .roll_ensemble import with_roll_ensemble
 
 
 class _Single(torch.nn.Module):
+    """One image's forward as the weights run: the network, or its roll ensemble."""
+
     def __init__(self, model: DescPP):
         super().__init__()
-        self.model = model
+        self.net = with_roll_ensemble(model, model.config)
 
     def forward(self, descriptors: torch.Tensor, keypoints: torch.Tensor) -> torch.Tensor:
-        return self.model(descriptors, keypoints)
+        return self.net(descriptors, keypoints)
 
 
 def _check_image_frame(model: DescPP) -> None:
@@ -30,9 +35,6 @@ def _check_image_frame(model: DescPP) -> None:
     if model.config.geometry_frame != "image":
         raise ValueError(f"these weights read {model.config.geometry_frame}-frame geometry, which the C++ kit "
                          "does not compute: only image-frame networks can be exported")
-    if model.config.roll_ensemble > 1:
-        raise ValueError(f"these weights run as a mean over {model.config.roll_ensemble} rolls of the keypoint "
-                         "frame, which the C++ kit does not compute: only single networks can be exported")
 
 
 def export_onnx(model: DescPP, out: str | Path, opset: int = 18) -> Path:
@@ -106,10 +108,11 @@ def load_torchscript(path: str | Path) -> torch.jit.ScriptModule:
 
 
 def compare_export(model: DescPP, path, fmt: str, n: int, runtime: str = "onnxruntime") -> dict:
-    """Agreement of the exported graph with PyTorch at N = ``n`` (bit agreement / min cosine)."""
+    """Agreement of the exported graph with PyTorch (the network as its weights run, a roll
+    ensemble included) at N = ``n`` (bit agreement / min cosine)."""
     d, k = generated_inputs(model.config, n, seed=n)
     with torch.no_grad():
-        ref = model.set_scan_backend("auto")(d, k)
+        ref = _Single(model.set_scan_backend("auto"))(d, k)
     out = run_exported(path, fmt, d, k, runtime)
     if model.config.binary:
         return {"bit_agreement": float(((out >= 0) == (ref >= 0)).float().mean()),
