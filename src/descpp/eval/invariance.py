@@ -110,9 +110,7 @@ def evaluate_invariance(images, methods: list[Method], changes=DEFAULT_CHANGES, 
             methods.insert(0, Method(m.extractor_name, m.extractor_name, n_features=m.n_features))
     cache = FeatureCache(Path(cache_dir) / f"inv-s{seed}-m{max_side}" if cache_dir else None)
     built = {m.name: m.build() for m in methods}
-    per = {m.name: np.zeros((len(changes), len(THRESHOLDS))) for m in methods}
-    i3 = THRESHOLDS.index(3)
-    per_image3 = {m.name: np.zeros((len(paths), len(changes))) for m in methods}  # MMA@3 of each photo
+    per = {m.name: np.zeros((len(paths), len(changes), len(THRESHOLDS))) for m in methods}  # each photo's MMA
     n_matches = {m.name: np.zeros(len(changes)) for m in methods}
     frame = {m.name: [] for m in methods if m.enhanced}
     order = {m.name: [] for m in methods if m.enhanced}
@@ -140,23 +138,22 @@ def evaluate_invariance(images, methods: list[Method], changes=DEFAULT_CHANGES, 
             for r, (change, (view, H)) in enumerate(zip(changes, views)):
                 other = features(change.label.replace(" ", "_"), view)
                 _, idxs = match(ref["descriptors"], other["descriptors"])
-                acc = pair_accuracy(ref["keypoints"], other["keypoints"], idxs, H)
-                per[m.name][r] += acc
-                per_image3[m.name][j, r] = acc[i3]
+                per[m.name][j, r] = pair_accuracy(ref["keypoints"], other["keypoints"], idxs, H)
                 n_matches[m.name][r] += len(idxs)
+    i3 = THRESHOLDS.index(3)
     results = {"images": [str(p) for p in paths], "seed": seed, "max_side": max_side,
                "thresholds": list(THRESHOLDS),
                "rows": [{"family": c.family, "value": c.value, "label": c.label} for c in changes],
                "methods": {}}
     for m in methods:
-        mma = per[m.name] / len(paths)
+        mma = per[m.name].mean(axis=0)
         entry = {"mma": mma.tolist(), "n_matches": (n_matches[m.name] / len(paths)).tolist(),
                  "enhanced": m.enhanced}
         if m.enhanced:
             base = next(o for o in methods if not o.enhanced and o.extractor_name == m.extractor_name)
             entry["baseline"] = base.name
-            entry["delta3"] = (mma[:, i3] - per[base.name][:, i3] / len(paths)).tolist()
-            per_photo = per_image3[m.name] - per_image3[base.name]
+            per_photo = per[m.name][:, :, i3] - per[base.name][:, :, i3]
+            entry["delta3"] = per_photo.mean(axis=0).tolist()
             entry["delta3_per_image"] = per_photo.tolist()
             entry["delta3_se"] = (per_photo.std(axis=0, ddof=1) / np.sqrt(len(paths))).tolist() \
                 if len(paths) > 1 else None
