@@ -8,7 +8,10 @@ the roll the change applies at the image centre, wrapped; ways to name the orien
 
 - ``mean``: the direction of the mean of the keypoints' orientations as unit vectors;
 - ``doubled``: the same on doubled angles (defined up to 180 degrees, robust to opposite pairs);
-- ``central``: ``mean`` over the keypoints within the centred disc every roll keeps.
+- ``central``: ``mean`` over the keypoints within the centred disc every roll keeps;
+- ``centroid``: the direction from the image centre to the keypoints' centroid;
+- ``quartered``: the 4-fold angle (a quarter of the angle of the mean of exp(4i theta)), plus the quarter
+  turn that brings it closest to ``mean``; ``quartered_centroid``: the same, closest to ``centroid``.
 
 A diagnosis, not a method: the printed medians say whether such a frame is stable enough to feed.
 
@@ -27,15 +30,25 @@ from descpp.data.images import limit_side, list_images, read_image
 from descpp.eval.invariance import DEFAULT_CHANGES
 from descpp.methods import Method
 
-WAYS = ("mean", "doubled", "central")
+WAYS = ("mean", "doubled", "central", "centroid", "quartered", "quartered_centroid")
 
 
 def dominant_orientation(oris: np.ndarray, xy: np.ndarray, image_size, way: str) -> float:
     """The dominant orientation (radians) of keypoints with orientations ``oris`` (N,) at ``xy`` (N, 2)
     on an image of ``image_size`` (W, H); ``doubled`` is defined modulo pi."""
     z = np.exp(1j * np.asarray(oris, np.float64))
+    if not len(z):
+        return 0.0
+    if way.startswith("quartered"):
+        psi4 = float(np.angle((z ** 4).mean()) / 4)
+        guide = dominant_orientation(oris, xy, image_size, "centroid" if way == "quartered_centroid" else "mean")
+        return psi4 + float(np.round((guide - psi4) / (np.pi / 2))) * np.pi / 2
+    if way == "centroid":
+        w, h = image_size
+        c = np.asarray(xy, np.float64).mean(0)
+        return float(np.arctan2(c[1] - h / 2, c[0] - w / 2))
     if way == "doubled":
-        return float(np.angle((z ** 2).mean()) / 2) if len(z) else 0.0
+        return float(np.angle((z ** 2).mean()) / 2)
     if way == "central":
         w, h = image_size
         z = z[np.hypot(xy[:, 0] - w / 2, xy[:, 1] - h / 2) < 0.5 * min(w, h)]
@@ -86,9 +99,10 @@ def main() -> int:
     args = ap.parse_args()
     errors = evaluate(list_images(args.images), args.preset, args.n_features)
     for w, rows in errors.items():
-        print(f"{w}: |error| in degrees, median / 75th percentile / max over the photos")
+        print(f"{w}: |error| in degrees, median / 75th percentile / max over the photos; share over 45 degrees")
         for label, es in rows.items():
-            print(f"  {label:18s} {np.median(es):6.1f} / {np.percentile(es, 75):6.1f} / {np.max(es):6.1f}")
+            print(f"  {label:18s} {np.median(es):6.1f} / {np.percentile(es, 75):6.1f} / {np.max(es):6.1f}"
+                  f"   {np.mean(np.asarray(es) > 45):.2f}")
     if args.json:
         Path(args.json).write_text(json.dumps(errors, indent=1))
     return 0
