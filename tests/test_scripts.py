@@ -139,9 +139,11 @@ def test_dominant_orientation_turns_with_the_keypoints_and_the_roll_is_read_off_
     rng = np.random.default_rng(0)
     oris = rng.vonmises(0.7, 2.0, 500)
     xy = rng.uniform(0, 400, (500, 2))
+    c, s = np.cos(0.5), np.sin(0.5)
+    turned = (xy - 200.0) @ np.array([[c, s], [-s, c]]) + 200.0  # the keypoints turned by 0.5 about the centre
     for way in probe.WAYS:
         a = probe.dominant_orientation(oris, xy, (400, 400), way)
-        b = probe.dominant_orientation(oris + 0.5, xy, (400, 400), way)
+        b = probe.dominant_orientation(oris + 0.5, turned, (400, 400), way)
         assert probe.wrapped_error(b, a, 0.5, way) == pytest.approx(0.0, abs=1e-9), way
     assert probe.dominant_orientation(oris, xy, (400, 400), "mean") == pytest.approx(0.7, abs=0.15)
     H = orbit_homography(640, 480, rotation_deg=30.0, zoom=1.0, tilt_deg=0.0, tilt_axis_deg=0.0)
