@@ -80,11 +80,11 @@ def evaluate(images: list[Path], preset: str = "orb", n_features: int = 2000, se
         rng = np.random.default_rng([seed, j])
         views = [c.apply(img, rng) for c in DEFAULT_CHANGES]
         ref = extractor(img)
+        photo = {w: dominant_orientation(ref["oris"], ref["keypoints"], size, w) for w in WAYS}
         for change, (view, H) in zip(DEFAULT_CHANGES, views):
             other = extractor(view)
             for w in WAYS:
-                e = wrapped_error(dominant_orientation(other["oris"], other["keypoints"], size, w),
-                                  dominant_orientation(ref["oris"], ref["keypoints"], size, w),
+                e = wrapped_error(dominant_orientation(other["oris"], other["keypoints"], size, w), photo[w],
                                   centre_roll(H, size), w)
                 errors[w][change.label].append(abs(float(np.degrees(e))))
     return errors
