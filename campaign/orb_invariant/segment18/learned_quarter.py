@@ -11,13 +11,14 @@ roll-equivariant by construction up to the 4-fold angle's error and the keypoint
 
     python learned_quarter.py views FOLDER[,FOLDER...] OUT.npz --per-photo 12 [--seed S]
     python learned_quarter.py train TRAIN.npz VAL.npz OUT.safetensors
-    python learned_quarter.py val SCORER WEIGHTS OUT.json        # RG@5 on 48 held-out sequences
-    python learned_quarter.py textures SCORER WEIGHTS OUT.json   # held-out textures: rotation rows, zoom 2x
+    python learned_quarter.py agreement VAL.npz PER_PHOTO SCORER...     # segment18/quarter_agreement.txt
+
+LQ_BITS=0 trains the geometry-only scorer. Segment 18 measured the pick's agreement only (model card); the scorer
+never reached the ~95 % a single file would need, so it was not plugged into the network.
 
 Run from the repository root with the pools of scripts/gather_pool.sh. Train only on the training pool's
 photographs (runs/pool/photos, runs/pool/photos2); runs/pool/val_photos is the held-out check.
 """
-import json
 import math
 import os
 import sys
@@ -27,7 +28,6 @@ import numpy as np
 import torch
 from torch import nn
 
-import descpp.api as api
 from descpp.config import get_config
 from descpp.data.augment import photometric, random_orbit_homography, warp_image, warp_points
 from descpp.data.images import limit_side, list_images, read_image
@@ -188,49 +188,26 @@ def load_scorer(path: str) -> QuarterScorer:
     return model.eval()
 
 
-PICKS = []  # (the picked quarter, the margin of its softmax probability over the runner-up) per view
+def agreement(val_npz: str, per_photo: int, scorers: list[str]):
+    """Per way, the share of warped views whose pick is the scene frame their photograph's unwarped view (the first
+    of each ``per_photo``) picks, and the share that put up on top."""
+    views = load_views(val_npz)
 
+    def report(name, picks):
+        rel = [(p - v[3]) % 4 for p, v in zip(picks, views)]
+        same = [rel[i] == rel[i - i % per_photo] for i in range(len(views)) if i % per_photo]
+        print(f"{name}: same frame as the photo's unwarped view {np.mean(same):.3f}; upright "
+              f"{np.mean([r == 0 for r in rel]):.3f} ({len(views)} views)")
 
-def learned_prepare(scorer):
-    def prepare(self, features):
-        desc, geo, perm = prepare_inputs(self.config, features)
-        if len(geo) < 2:
-            return desc, geo, perm
-        psi4 = four_fold_angle(features["oris"])
-        frames = candidate_frames(geo, psi4)
+    report("canon41", [int(np.round((float(np.angle(np.exp(1j * g[:, 3]).mean())) - p) / (math.pi / 2))) % 4
+                       for g, _, p, _ in views])
+    for path in scorers:
+        model, picks = load_scorer(path), []
         with torch.no_grad():
-            p = torch.softmax(scorer(torch.from_numpy(scorer_inputs(frames, (desc > 0).astype(np.float32) * 2 - 1))), -1)
-        top = p.sort(descending=True).values
-        q = int(p.argmax())
-        PICKS.append((q, float(top[0] - top[1])))
-        return desc, frames[q].astype(np.float32), perm
-    return prepare
-
-
-def evaluate(mode: str, scorer_path: str, weights: str, out: str):
-    from descpp.eval import hpatches
-    from descpp.eval.invariance import Change, evaluate_invariance
-    from descpp.methods import parse_method
-
-    api.Enhancer.prepare = learned_prepare(load_scorer(scorer_path))
-    res = json.load(open(out)) if os.path.exists(out) else {}
-    if mode == "val":
-        cache = "runs/canon/h48_learnq"
-        os.makedirs(cache, exist_ok=True)
-        if not os.path.exists(f"{cache}/orb-n3000"):
-            os.symlink(os.path.abspath("runs/canon/h48_plain/orb-n3000"), f"{cache}/orb-n3000")
-        ms = [parse_method("orb", 3000), parse_method(f"orb+descpp:{weights}", 3000, "fp32", None)]
-        r = hpatches.evaluate("runs/orb_inv/rz2u/val_hpatches", ms, cache_dir=cache, progress=False, max_sequences=48)
-        res["learnq"] = {n: m.get("rg5") for n, m in r["methods"].items()}
-    else:
-        ms = [parse_method(f"orb+descpp:{weights}", 2000, "fp32", None)]
-        r = evaluate_invariance("runs/pool/val", ms, [Change("rotation", a) for a in (30, 60, 90, 180)]
-                                + [Change("zoom", 2)], cache_dir="runs/canon/art_learnq", progress=False)
-        e = r["methods"][ms[0].name]
-        res["learnq"] = {"delta3": e["delta3"], "se": e["delta3_se"]}
-    res["learnq_picks"] = PICKS[:]
-    print(res["learnq"], flush=True)
-    json.dump(res, open(out, "w"))
+            for geo, bits, psi4, _ in views:
+                x = scorer_inputs(candidate_frames(geo, psi4), bits.astype(np.float32) * 2 - 1)
+                picks.append(int(model(torch.from_numpy(x)).argmax()))
+        report(path, picks)
 
 
 def main():
@@ -242,8 +219,10 @@ def main():
         make_views(folders, out, per_photo, seed)
     elif mode == "train":
         train(*args)
+    elif mode == "agreement":
+        agreement(args[0], int(args[1]), args[2:])
     else:
-        evaluate(mode, *args)
+        raise SystemExit(f"unknown mode {mode!r}: views, train or agreement")
 
 
 if __name__ == "__main__":
