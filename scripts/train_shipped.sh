@@ -5,12 +5,13 @@
 # segment by segment): each stage starts from the file the stage before it committed under
 # campaign/. This runs the last stage from its committed start and validates the step that was
 # shipped with `descpp select` (both halves of 132 held-out sequences and the invariance table):
-#   orb:  campaign/orb_invariant/unmatched_mutual32_6400.safetensors, half camera-orbit pairs,
-#         the mutual unmatched term at weight 32; shipped at step 400 (1,600 pairs; segment 14, uo)
+#   orb:  campaign/orb_invariant/unmatched_mutual32_orbit05.safetensors (uo), half camera-orbit
+#         pairs, the mutual unmatched term at weight 32, the paper's view size (512 px crops, up to
+#         2,048 keypoints); shipped at step 1000 (4,000 pairs; segment 18, u512)
 #   sift: campaign/sift_invariant/photos_depth.safetensors, a quarter rendered depth pairs, the
 #         mutual term at weight 128; shipped at step 200 (800 pairs; segment 13, sm128)
 # The pools come from Debian archives (scripts/gather_pool.sh; the reserved evaluation packages
-# are refused). On one CPU thread: ORB about 30 minutes, SIFT about 15 (and the pools, the depth renderer), plus the selection.
+# are refused). On one CPU thread: ORB about 90 minutes, SIFT about 15 (and the pools, the depth renderer), plus the selection.
 set -euo pipefail
 preset="${1:?usage: train_shipped.sh orb|sift [OUT]}"
 out="${2:-runs/shipped_$preset}"
@@ -21,10 +22,10 @@ common=(--val "$pool/val_photos" --val-sequences 48 --no-val-invariance --lr 0.0
 case "$preset" in
   orb)
     bash scripts/gather_pool.sh "$pool"
-    descpp train --config configs/orb_cpu.yaml --init campaign/orb_invariant/unmatched_mutual32_6400.safetensors \
-        --data "$photos" --orbit-fraction 0.5 --zoom-jitter 2 --pairs-per-epoch 1600 --epochs 5 \
-        --unmatched-weight 32.0 --max-steps 400 "${common[@]}"
-    step=400 ;;
+    descpp train --config configs/orb_cpu.yaml --init campaign/orb_invariant/unmatched_mutual32_orbit05.safetensors \
+        --data "$photos" --orbit-fraction 0.5 --zoom-jitter 2 --pairs-per-epoch 800 --epochs 10 \
+        --crop 512 --max-keypoints 2048 --unmatched-weight 32.0 --max-steps 1000 "${common[@]}"
+    step=1000 ;;
   sift)
     bash scripts/gather_pool.sh "$pool" --depth
     descpp train --config configs/sift_cpu.yaml --init campaign/sift_invariant/photos_depth.safetensors \

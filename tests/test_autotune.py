@@ -66,9 +66,10 @@ def test_auto_takes_int8_when_faster_and_accurate(home, monkeypatch):
     assert Enhancer("orb", device="cpu").dtype == "fp32"
 
 
-def test_the_timer_runs_the_network_it_is_given_on_n_keypoints_in_the_dtype():
-    """time_forward calls the model (a warm-up plus ``repeats`` times) on (n, D) / (n, G)
-    inputs of the preset's kind, under bf16 autocast exactly when asked."""
+def test_the_timer_runs_each_network_in_turns_on_n_keypoints_in_its_dtype():
+    """time_forwards calls every candidate once a turn (a warm-up turn plus ``repeats``), in an
+    order that rotates from turn to turn, on (n, D) / (n, G) inputs of the preset's kind, under
+    bf16 autocast exactly for the bf16 entry."""
     import torch
 
     model = Enhancer("orb", weights=None, device="cpu", dtype="fp32").model
@@ -77,15 +78,20 @@ def test_the_timer_runs_the_network_it_is_given_on_n_keypoints_in_the_dtype():
     class Recording(torch.nn.Module):
         config = model.config
 
+        def __init__(self, name):
+            super().__init__()
+            self.name = name
+
         def forward(self, d, k):
-            calls.append((tuple(d.shape), tuple(k.shape), torch.is_autocast_enabled("cpu"),
+            calls.append((self.name, tuple(d.shape), tuple(k.shape), torch.is_autocast_enabled("cpu"),
                           bool(((d == 1) | (d == -1)).all())))
             return model(d, k)
 
-    for dtype, autocast in (("fp32", False), ("bf16", True)):
-        calls.clear()
-        assert autotune.time_forward(Recording(), dtype, 37, repeats=2) >= 0
-        assert calls == [((37, 256), (37, 4), autocast, True)] * 3
+    seconds = autotune.time_forwards({"fp32": Recording("fp32"), "bf16": Recording("bf16")}, 37, repeats=2)
+    assert set(seconds) == {"fp32", "bf16"} and all(s >= 0 for s in seconds.values())
+    assert [c[0] for c in calls] == ["fp32", "bf16", "bf16", "fp32", "fp32", "bf16"]
+    assert all(c[1:3] == ((37, 256), (37, 4)) and c[4] for c in calls)
+    assert all(c[3] == (c[0] == "bf16") for c in calls)
 
 
 def test_explicit_dtype_is_kept(home, monkeypatch):

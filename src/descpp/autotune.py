@@ -6,7 +6,7 @@ where torch has a quantised backend **and** the int8 network agrees with fp32 on
 weights (ORB: >= 99 % of the bits, float presets: mean cosine >= 0.999, on generated keypoints;
 checked for every model, as it depends on the weights). A rule is not enough: bf16's casts and
 int8's activation quantisation can cost more than their matmuls save, depending on N and the
-torch build. So the first ``Enhancer`` times the candidates on the preset's network (a second or
+torch build. So the first ``Enhancer`` times the candidates in turns on the preset's network (a second or
 two) and the timings are cached per CPU model, torch and descpp version, preset, thread count and
 int8 engine in ``<cache dir>/dtype.json``. CUDA gets fp32.
 """
@@ -86,31 +86,39 @@ def int8_accurate(model, quantized) -> bool:
     return agreement >= (INT8_MIN_BITS if model.config.binary else INT8_MIN_COSINE)
 
 
-def time_forward(model, dtype: str, n: int, repeats: int = 3) -> float:
-    """Median seconds of one forward of ``model`` on ``n`` generated keypoints; ``dtype="bf16"``
-    under bf16 autocast (pass an int8 model itself for int8)."""
-    d, k = generated_inputs(model.config, n)
-    ctx = (lambda: torch.autocast("cpu", dtype=torch.bfloat16)) if dtype == "bf16" else nullcontext
-    times = []
+def time_forwards(nets: dict, n: int, repeats: int = 3) -> dict[str, float]:
+    """Median seconds of one forward of each of ``nets`` (dtype -> network; ``"bf16"`` runs under
+    bf16 autocast, an int8 entry is the quantised network itself) on ``n`` generated keypoints.
+    The candidates are timed in turns, in an order that rotates from turn to turn after one
+    untimed warm-up turn, so that a load that comes or goes while we measure (another process on
+    a shared CPU) slows every candidate alike instead of deciding the choice."""
+    config = next(iter(nets.values())).config
+    d, k = generated_inputs(config, n)
+    names = list(nets)
+    times: dict[str, list[float]] = {name: [] for name in names}
     with torch.inference_mode():
-        for i in range(repeats + 1):
-            t0 = time.perf_counter()
-            with ctx():
-                model(d, k)
-            if i:  # the first call warms up
-                times.append(time.perf_counter() - t0)
-    return float(np.median(times))
+        for turn in range(repeats + 1):
+            shift = turn % len(names)
+            for name in names[shift:] + names[:shift]:
+                ctx = torch.autocast("cpu", dtype=torch.bfloat16) if name == "bf16" else nullcontext()
+                t0 = time.perf_counter()
+                with ctx:
+                    nets[name](d, k)
+                if turn:  # the first turn warms up
+                    times[name].append(time.perf_counter() - t0)
+    return {name: float(np.median(t)) for name, t in times.items()}
 
 
 def measure(model, dtypes=("fp32", "bf16"), quantized=None) -> dict[str, float]:
-    """Summed median forward seconds over ``SIZES`` for each of ``dtypes`` (int8 times ``quantized``,
-    made here when not given)."""
+    """Summed median forward seconds over ``SIZES`` for each of ``dtypes``, timed in turns (int8
+    times ``quantized``, made here when not given)."""
     nets = {dt: model for dt in dtypes}
     if "int8" in dtypes:
         from .model.quantized import quantize_int8
 
         nets["int8"] = quantized if quantized is not None else quantize_int8(model)
-    return {dt: sum(time_forward(nets[dt], dt, n) for n in SIZES) for dt in dtypes}
+    per_size = [time_forwards(nets, n) for n in SIZES]
+    return {dt: sum(seconds[dt] for seconds in per_size) for dt in dtypes}
 
 
 def choose_dtype(model, device: torch.device, allow_int8: bool = True) -> tuple[str, object | None]:
