@@ -53,17 +53,35 @@ def test_int8_converts_the_linear_layers_and_leaves_the_model_alone():
 
 
 def test_int8_fused_relu_and_engine_keep_the_outputs():
-    """The fused LinearReLU on the preferred engine computes what plain dynamic Linear + ReLU does."""
+    """On the preferred engine the fused LinearReLU computes exactly what plain dynamic Linear + ReLU
+    does; the engine itself (preferred against torch's default) moves fewer bits than quantising
+    does at all (how many bits any int8 rounding flips depends on the weights: the shipped ORB file
+    keeps ~99.8 % between engines and ~99.1 % against fp32 on these inputs)."""
     from torch.ao.quantization import per_channel_dynamic_qconfig, quantize_dynamic
 
     from descpp.inputs import generated_inputs
 
     model = Enhancer("orb", device="cpu", dtype="fp32").model
     d, k = generated_inputs(model.config, 800, seed=5)
-    plain = quantize_dynamic(model, {n: per_channel_dynamic_qconfig for n in int8_layers(model)}, dtype=torch.qint8)
+
+    def plain_on(engine):
+        default = torch.backends.quantized.engine
+        torch.backends.quantized.engine = engine  # the weights are packed for the engine
+        try:
+            plain = quantize_dynamic(model, {n: per_channel_dynamic_qconfig for n in int8_layers(model)},
+                                     dtype=torch.qint8)
+            with torch.inference_mode():
+                return plain(d, k)
+        finally:
+            torch.backends.quantized.engine = default
+
     with torch.inference_mode():
-        ours, theirs = quantize_int8(model)(d, k), plain(d, k)
-    assert (ours.sign() == theirs.sign()).float().mean() >= 0.999
+        ours, exact = quantize_int8(model)(d, k), model(d, k)
+    same_engine, default_engine = plain_on(int8_engine()), plain_on(torch.backends.quantized.engine)
+    assert (ours.sign() == same_engine.sign()).float().mean() >= 0.9999
+    engine_moved = (ours.sign() != default_engine.sign()).float().mean()
+    quantising_moved = (default_engine.sign() != exact.sign()).float().mean()
+    assert quantising_moved > 0 and engine_moved <= 0.5 * quantising_moved
 
 
 def test_int8_handles_zero_one_and_many_keypoints():

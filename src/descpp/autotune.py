@@ -6,9 +6,9 @@ where torch has a quantised backend **and** the int8 network agrees with fp32 on
 weights (ORB: >= 99 % of the bits, float presets: mean cosine >= 0.999, on generated keypoints;
 checked for every model, as it depends on the weights). A rule is not enough: bf16's casts and
 int8's activation quantisation can cost more than their matmuls save, depending on N and the
-torch build. So the first ``Enhancer`` times the candidates in turns on the preset's network (a second or
-two) and the timings are cached per CPU model, torch and descpp version, preset, thread count and
-int8 engine in ``<cache dir>/dtype.json``. CUDA gets fp32.
+torch build. So the first ``Enhancer`` times the candidates in turns on the preset's network (a
+second or two) and the timings are cached per CPU model, torch and descpp version, preset, thread
+count and int8 engine in ``<cache dir>/dtype.json``. CUDA gets fp32.
 """
 from __future__ import annotations
 
