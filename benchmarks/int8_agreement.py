@@ -20,7 +20,9 @@ import skimage.data
 import torch
 
 from descpp import Enhancer
+from descpp.binary import unpack_bits
 from descpp.features import extract
+from descpp.matching import output_change
 
 
 def generated_features(preset: str, n: int, seed: int = 0) -> dict:
@@ -42,11 +44,10 @@ def generated_features(preset: str, n: int, seed: int = 0) -> dict:
 
 
 def agreement(preset: str, fp32: np.ndarray, int8: np.ndarray) -> float:
-    """ORB: share of equal bits of two packed (N, 32) arrays; SIFT: mean row cosine of (N, 128)."""
+    """ORB: share of equal bits of two packed (N, 32) arrays; SIFT: mean cosine of unit (N, 128) rows."""
     if preset == "orb":
-        return float(1.0 - np.unpackbits(fp32 ^ int8, axis=1).mean())
-    return float(np.mean(np.sum(fp32 * int8, axis=1)
-                         / (np.linalg.norm(fp32, axis=1) * np.linalg.norm(int8, axis=1))))
+        return 1.0 - output_change(unpack_bits(fp32), unpack_bits(int8), binary=True)
+    return 1.0 - output_change(fp32, int8, binary=False)
 
 
 def main() -> None:
